@@ -25,7 +25,7 @@ data:
   max_range: 100.0          # full scans: test pairs reach 50 m, overlap lives far out
   max_points: 400000        # no cap: the 0.15 m store already keeps ~40k points per scan
 model:
-  checkpoint: none          # stage 1 starts from random weights
+  checkpoint: none          # stage 1 starts from random weights (a path: from those)
   in_channels: 1
   out_channels: 32          # FCGF's descriptor width: the Registrator matches 32-D
   # Thinner than FCGF's (32, 64, 128, 256)/(64, 64, 64, 128): 8.8M parameters are 35 MB

@@ -205,6 +205,23 @@ def test_resume_refuses_another_config(full_run, sequence):
         train(cfg, full_run.out_dir, resume=True)
 
 
+def test_stage2_starts_from_a_named_teacher(full_run, sequence, tmp_path):
+    """model.checkpoint + sti.enabled false: the ablations' shared STI teacher."""
+    from integer_ros.errors import CheckpointError
+    from integer_ros.train.trainer import train
+
+    sti = str(full_run.teacher_sti)
+    cfg = smoke_config(tmp_path, [sequence], ["sti.enabled=false", f"model.checkpoint={sti}",
+                                              "teacher_student.steps=0"])
+    run = train(cfg, tmp_path / "out")
+    a, b = _weights(full_run.teacher_sti), _weights(run.student)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    wide = smoke_config(tmp_path, [sequence], ["sti.enabled=false", f"model.checkpoint={sti}",
+                                               "model.channels=[8,16,16,32]"])
+    with pytest.raises(CheckpointError):
+        train(wide, tmp_path / "wide")
+
+
 def _without(rows: list[dict], keys: set) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in keys} for r in rows]
 

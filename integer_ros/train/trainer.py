@@ -58,6 +58,16 @@ def _comparable(cfg_dict: dict) -> dict:
             if not any(k == f or k.startswith(f + ".") for f in RESUME_FREE)}
 
 
+def _with_defaults(saved: dict | None) -> dict:
+    """A saved config read through today's schema: keys added since take their defaults."""
+    from ..config import from_dict
+
+    try:
+        return to_dict(from_dict(TrainConfig, saved or {}))
+    except ConfigError:
+        return saved or {}  # a key since removed: compared as saved, so it does not match
+
+
 def _read_resume(out_dir: Path, cfg: TrainConfig, device) -> dict | None:
     from ..checkpoint import load_checkpoint
 
@@ -65,7 +75,7 @@ def _read_resume(out_dir: Path, cfg: TrainConfig, device) -> dict | None:
     if not path.is_file():
         return None
     state = load_checkpoint(path, device)
-    if _comparable(state["train_config"] or {}) != _comparable(to_dict(cfg)):
+    if _comparable(_with_defaults(state["train_config"])) != _comparable(to_dict(cfg)):
         raise ConfigError(f"{path} was written with another config; resume with the same "
                           f"config (only {', '.join(RESUME_FREE)} may change) "
                           "or choose another --out")
@@ -171,7 +181,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, device: torch.device) -> T
 
 def _stage1(cfg, out, state, stores, log, device, final):
     """Synthetic teacher initialisation; returns the teacher and the stage's length."""
-    teacher = build_model(cfg.model, cfg.seed, device)
+    teacher = _initial_teacher(cfg, device)
     sti = TeacherInitStep(cfg, teacher, device)
     steps = cfg.sti.steps if cfg.sti.enabled else 0
     if state and state["extra"]["stage"] != "sti":
@@ -189,6 +199,22 @@ def _stage1(cfg, out, state, stores, log, device, final):
     if cfg.sti.enabled:
         _save_model(out / TEACHER_STI, teacher, cfg, "teacher_sti", sti, steps)
     return teacher, steps
+
+
+def _initial_teacher(cfg: TrainConfig, device: torch.device):
+    """Seeded random weights, or ``model.checkpoint``'s when one is named.
+
+    A named checkpoint (e.g. an earlier run's teacher_sti.pt, or the shipped weights with
+    ``default``) is where stage 1 continues from, or, with ``sti.enabled: false``, the
+    teacher stage 2 starts from: the ablations share one STI teacher this way.
+    """
+    from ..checkpoint import load_checkpoint, load_weights, resolve_checkpoint
+
+    teacher = build_model(cfg.model, cfg.seed, device)
+    path = resolve_checkpoint(cfg.model.checkpoint)
+    if path is not None:
+        load_weights(teacher, load_checkpoint(path, device), source=str(path))
+    return teacher
 
 
 def _stage2(cfg, out, state, stores, log, device, final, teacher, sti_steps):
