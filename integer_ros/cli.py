@@ -128,7 +128,9 @@ def _add_evaluate(sub) -> None:
                        description="Build EYOC test pairs by distance bins from the bag's "
                                    "ground truth, register them and print RR per bin, mRR, "
                                    "RRE and RTE.")
-    p.add_argument("bag", type=_existing, help="rosbag2 folder or .mcap with /points and /gt/pose")
+    p.add_argument("bag", type=_existing, nargs="+",
+                   help="rosbag2 folder(s) or .mcap with /points and /gt/pose; the pairs of "
+                        "several bags are pooled (e.g. the test split 08 09 10)")
     p.add_argument("--out", default="results", help="results root (a timestamped folder)")
     p.add_argument("--pair-stride", type=int, default=1, help="source frames step per bin")
     p.add_argument("--bins", default="5,10,20,30,40,50", help="distance bin edges in metres")
@@ -136,7 +138,8 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--points-topic", default="/points")
     p.add_argument("--pose-topic", default="/gt/pose")
     p.add_argument("--compare", metavar="M1,M2", default="",
-                   help="score several methods on the same pairs, e.g. learned,fpfh,fpfh-ransac")
+                   help="score several methods on the same pairs, e.g. learned,fpfh,fpfh-ransac;"
+                        " learned@PATH adds a row for the weights in PATH")
     p.add_argument("--live", action="store_true",
                    help="score through a running register node fed by the player")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -68,52 +68,89 @@ def evaluate_pairs(registrator, clouds, pairs: list[TestPair], progress: bool = 
 ROW_NAMES = {"learned": "learned+sc2pcr", "fpfh": "fpfh+sc2pcr", "fpfh-ransac": "fpfh+ransac"}
 
 
-def row_name(requested: str, reg) -> str:
+def parse_methods(text: str) -> list[tuple[str, str | None]]:
+    """``--compare`` entries: ``METHOD`` or ``learned@WEIGHTS`` (one row per weights file).
+
+    Returns:
+        (method, weights path or None) per entry, in order.
+    """
+    entries = []
+    for item in (m.strip() for m in (text or "").split(",")):
+        if not item:
+            continue
+        method, _, weights = item.partition("@")
+        if method not in ROW_NAMES:
+            raise ConfigError(f"--compare: unknown method '{method}'; use "
+                              f"{', '.join(ROW_NAMES)} (learned@WEIGHTS for a given checkpoint)")
+        if weights and method != "learned":
+            raise ConfigError(f"--compare: '{item}': only learned takes @WEIGHTS")
+        entries.append((method, weights or None))
+    return entries
+
+
+def row_name(requested: str, reg, weights: str | None = None) -> str:
     """Table row name; says so when the learned path fell back to FPFH (no weights)."""
     if requested == "learned" and reg.method != "learned":
         return "fpfh+sc2pcr (no weights)"
+    if weights:
+        path = Path(weights)
+        return f"{ROW_NAMES[requested]} [{path.parent.name}/{path.stem}]"
     return ROW_NAMES[requested]
 
 
+def _bags(args: argparse.Namespace) -> list[Path]:
+    bags = args.bag if isinstance(args.bag, (list, tuple)) else [args.bag]
+    return [Path(b) for b in bags]
+
+
 def run_evaluate(args: argparse.Namespace, cfg: RegistratorConfig) -> int:
-    """Offline evaluation; ``--compare a,b`` scores several methods on the same pairs."""
+    """Offline evaluation of one or more bags (their pairs pooled, as the paper pools
+    KITTI 08-10); ``--compare a,b`` scores several methods on the same pairs."""
     import dataclasses
 
     from .registrator import Registrator
     from .results import make_results_dir, save_config
 
     edges = parse_edges(args.bins)
+    bags = _bags(args)
     if args.live:
+        if len(bags) != 1:
+            raise ConfigError("--live replays one bag at a time")
         from .ros.live_eval import run_live_evaluate
 
+        args.bag = bags[0]
         return run_live_evaluate(args, cfg, edges)
-    methods = [m.strip() for m in (getattr(args, "compare", None) or "").split(",") if m.strip()]
-    unknown = [m for m in methods if m not in ROW_NAMES]
-    if unknown:
-        raise ConfigError(f"--compare: unknown method(s) {', '.join(unknown)}; "
-                          f"use {', '.join(ROW_NAMES)}")
-    methods = methods or [cfg.registration.method]
-    clouds, T_world, _stamps = load_sequence(Path(args.bag), args.points_topic, args.pose_topic)
-    pairs = make_pairs(T_world, edges, args.pair_stride, args.max_pairs_per_bin)
-    if not pairs:
-        raise BagError(f"{args.bag}: the trajectory has no pairs in bins {edges}")
+    methods = parse_methods(getattr(args, "compare", None)) or [(cfg.registration.method, None)]
+    sequences = []
+    for bag in bags:
+        clouds, T_world, _stamps = load_sequence(bag, args.points_topic, args.pose_topic)
+        pairs = make_pairs(T_world, edges, args.pair_stride, args.max_pairs_per_bin)
+        sequences.append((bag, clouds, T_world, pairs))
+    if not any(seq[3] for seq in sequences):
+        raise BagError(f"{', '.join(map(str, bags))}: the trajectory has no pairs in bins {edges}")
     out = make_results_dir(args.out, "evaluate")
     save_config(out, to_dict(cfg))
     rows, meta = [], []
-    for method in methods:
+    for method, weights in methods:
         mcfg = dataclasses.replace(cfg, registration=dataclasses.replace(
             cfg.registration, method=method))
+        if weights:
+            mcfg = dataclasses.replace(mcfg, model=dataclasses.replace(mcfg.model,
+                                                                       checkpoint=weights))
         reg = Registrator(mcfg)
-        name = row_name(method, reg)
-        outcomes = evaluate_pairs(reg, clouds, pairs, progress=not args.quiet)
+        name = row_name(method, reg, weights)
+        outcomes = []
+        for _bag, clouds, _T, pairs in sequences:
+            outcomes += evaluate_pairs(reg, clouds, pairs, progress=not args.quiet)
         rows.append((name, summarize(outcomes, edges)))
-        meta.append({"method": name, "model_id": reg.model_id})
-        tag = method if len(methods) > 1 else ""
+        meta.append({"method": name, "model_id": reg.model_id, "weights": weights})
+        tag = f"{len(rows)}_{method}" if len(methods) > 1 else ""
         write_outcomes_csv(out / (f"pairs_{tag}.csv" if tag else "pairs.csv"), outcomes)
     print(format_table(rows))
     summary = rows[0][1] if len(rows) == 1 else {"rows": {n: s for n, s in rows}}
     write_summary_json(out / "summary.json", summary,
-                       {"bag": str(args.bag), "methods": meta, "pairs_per_method": len(pairs)})
-    plot_evaluation(out / "recall.png", rows, T_world)
+                       {"bags": [str(b) for b in bags], "methods": meta,
+                        "pairs_per_method": sum(len(seq[3]) for seq in sequences)})
+    plot_evaluation(out / "recall.png", rows, sequences[0][2])
     print(f"results: {out}")
     return 0

@@ -41,3 +41,45 @@ def test_compare_scores_methods_on_the_same_pairs(small_bag, tmp_path, capsys):
 def test_unknown_compare_method_is_a_user_error(small_bag, tmp_path, capsys):
     assert main(["evaluate", str(small_bag), "--compare", "icp", "--out", str(tmp_path)]) == 2
     assert "unknown method" in capsys.readouterr().err
+
+
+def _tiny_checkpoint(path, seed):
+    import torch
+
+    from integer_ros.checkpoint import save_checkpoint
+    from integer_ros.config import ModelConfig
+    from integer_ros.model import ResUNet
+
+    cfg = ModelConfig(channels=(8, 8, 16, 16), tr_channels=(8, 8, 8, 16), out_channels=8,
+                      num_threads=1)
+    torch.manual_seed(seed)
+    return save_checkpoint(path, ResUNet(cfg), cfg, {}, {"role": "test"}, None, 0)
+
+
+def test_weights_rows_and_pooled_bags(small_bag, tmp_path, capsys):
+    """learned@PATH gives one row per checkpoint; several bags pool their pairs."""
+    a = _tiny_checkpoint(tmp_path / "run_a" / "student.pt", 0)
+    b = _tiny_checkpoint(tmp_path / "run_b" / "student.pt", 1)
+    common = ["--bins", "1,3,6", "--quiet", "--set", "matching.num_samples=300",
+              "--set", "model.num_threads=1", "--max-pairs-per-bin", "2"]
+    assert main(["evaluate", str(small_bag), "--compare", "fpfh", "--out",
+                 str(tmp_path / "one"), *common]) == 0
+    one = json.loads((tmp_path / "one" / "latest" / "summary.json").read_text())
+    assert main(["evaluate", str(small_bag), str(small_bag), "--compare",
+                 f"learned@{a},learned@{b},fpfh", "--out", str(tmp_path / "two"), *common]) == 0
+    printed = capsys.readouterr().out
+    assert "[run_a/student]" in printed and "[run_b/student]" in printed
+    two = json.loads((tmp_path / "two" / "latest" / "summary.json").read_text())
+    assert set(two["rows"]) == {"learned+sc2pcr [run_a/student]",
+                                "learned+sc2pcr [run_b/student]", "fpfh+sc2pcr"}
+    assert two["pairs_per_method"] == 2 * one["pairs"] > 0
+    weights = {m["weights"] for m in two["methods"]}
+    assert weights == {str(a), str(b), None}
+    ids = [m["model_id"] for m in two["methods"][:2]]
+    assert ids[0] != ids[1]
+
+
+def test_weights_only_for_learned(small_bag, tmp_path, capsys):
+    assert main(["evaluate", str(small_bag), "--compare", "fpfh@x.pt", "--out",
+                 str(tmp_path)]) == 2
+    assert "only learned" in capsys.readouterr().err
