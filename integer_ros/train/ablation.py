@@ -1,0 +1,187 @@
+"""`integer-ros ablate`: the paper's Table 3 at equal training budget, in one command.
+
+Every variant is the same stage-2 run (same config, seed, pairs, steps) with one component
+switched off in the config; all but "w/o STI" start from one shared STI teacher (an earlier
+run's ``teacher_sti.pt``, named with ``--teacher``), "w/o STI" from seeded random weights::
+
+    variant     overrides on top of --config
+    full        sti.enabled=false model.checkpoint=TEACHER teacher_student.steps=N
+    no_abcont   ... abcont.enabled=false     (L = L_reg)
+    no_pbsa     ... pbsa.enabled=false       (pass 2 uses the teacher itself)
+    no_fgc      ... fgc.enabled=false        (EYOC: SC2-PCR once on all feature matches)
+    no_mds      ... mds.enabled=false        (dense view only)
+    no_sti      ... model.checkpoint=none    (teacher from random weights)
+
+Each run is ``integer-ros train --resume`` in a child process (one torch thread each,
+``--jobs`` at a time), so an interrupted ablation continues where it stopped.  Then every
+student is evaluated on the same pairs of the ``--eval`` bags and the table is printed:
+tIR over the first ``--tir-fraction`` of stage 2 (our "first epoch": the schedule is in
+steps, not epochs), mRR, and RR / RRE / RTE in the last distance bin.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+VARIANTS: dict[str, tuple[str, list[str]]] = {
+    "full": ("full", []),
+    "no_abcont": ("w/o ABCont", ["abcont.enabled=false"]),
+    "no_pbsa": ("w/o PBSA", ["pbsa.enabled=false"]),
+    "no_fgc": ("w/o FGC", ["fgc.enabled=false"]),
+    "no_mds": ("w/o MDS", ["mds.enabled=false"]),
+    "no_sti": ("w/o STI", []),
+}
+
+
+def variant_overrides(name: str, teacher: Path, steps: int) -> list[str]:
+    """The ``--set`` list of one variant (see the module docstring)."""
+    if name not in VARIANTS:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"ablate: unknown variant '{name}'; use {', '.join(VARIANTS)}")
+    start = "none" if name == "no_sti" else str(teacher)
+    return ["sti.enabled=false", f"model.checkpoint={start}", f"teacher_student.steps={steps}",
+            "model.num_threads=1", "log.progress=false", *VARIANTS[name][1]]
+
+
+def _train_command(config: Path, out: Path, overrides: list[str]) -> list[str]:
+    cmd = [sys.executable, "-m", "integer_ros", "train", "--config", str(config),
+           "--out", str(out), "--resume", "--quiet"]
+    for item in overrides:
+        cmd += ["--set", item]
+    return cmd
+
+
+def run_variants(config: Path, names: list[str], teacher: Path, steps: int, out: Path,
+                 jobs: int, extra: list[str]) -> dict[str, int]:
+    """Train every variant (``jobs`` child processes at a time); returns exit codes."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", OMP_WAIT_POLICY="PASSIVE")
+    pending, running, codes = list(names), {}, {}
+    while pending or running:
+        while pending and len(running) < jobs:
+            name = pending.pop(0)
+            (out / name).mkdir(parents=True, exist_ok=True)
+            log = open(out / name / "train.out", "ab")  # noqa: SIM115 (closed below)
+            cmd = _train_command(config, out / name,
+                                 variant_overrides(name, teacher, steps) + extra)
+            print(f"ablate: training {name}: {' '.join(cmd[3:])}", flush=True)
+            running[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                              env=env), log)
+        for name, (proc, log) in list(running.items()):
+            if proc.poll() is not None:
+                log.close()
+                codes[name] = proc.returncode
+                del running[name]
+                print(f"ablate: {name} finished (exit {proc.returncode})", flush=True)
+        if running:
+            time.sleep(2.0)
+    return codes
+
+
+def first_tir(log_csv: Path, fraction: float) -> float:
+    """Mean teacher inlier ratio over the first ``fraction`` of stage-2 steps (NaN: none)."""
+    from .logs import read_log
+
+    rows = [r for r in read_log(log_csv) if r["stage"] == "ts"]
+    head = rows[:max(1, math.ceil(fraction * len(rows)))] if rows else []
+    vals = [float(r["tir"]) for r in head if float(r["tir"]) == float(r["tir"])]
+    return sum(vals) / len(vals) if vals else float("nan")
+
+
+def evaluate_students(students: dict[str, Path], bags: list[Path], max_pairs: int,
+                      overrides: list[str]) -> dict[str, dict]:
+    """Each student + SC2-PCR on the same pairs of ``bags``; summaries by variant."""
+    from ..config import RegistratorConfig, load_config
+    from ..evaluate_cli import evaluate_pairs, load_sequence
+    from ..evaluation import DEFAULT_EDGES, make_pairs, summarize
+    from ..registrator import Registrator
+
+    sequences = []
+    for bag in bags:
+        clouds, T, _ = load_sequence(bag, "/points", "/gt/pose")
+        sequences.append((clouds, make_pairs(T, DEFAULT_EDGES, 1, max_pairs)))
+    out = {}
+    for name, student in students.items():
+        cfg = load_config(RegistratorConfig, None, [f"model.checkpoint={student}",
+                                                    "registration.method=learned", *overrides])
+        reg = Registrator(cfg)
+        outcomes = []
+        for clouds, pairs in sequences:
+            outcomes += evaluate_pairs(reg, clouds, pairs)
+        out[name] = summarize(outcomes, DEFAULT_EDGES)
+        print(f"ablate: evaluated {name}: mRR {out[name]['mrr']:.1f}", flush=True)
+    return out
+
+
+def format_table3(rows: list[dict]) -> str:
+    """The paper's Table 3 layout: tIR (first epoch), mRR, RR / RRE / RTE at the last bin."""
+    last = rows[0]["summary"]["bins"][-1]["bin"] if rows else "[40,50)"
+    head = (f"{'variant':<11} | {'tIR@1st':>7} | {'mRR':>5} | {'RR ' + last:>11} | "
+            f"{'RRE deg':>7} | {'RTE cm':>6} | pairs")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        b = r["summary"]["bins"][-1]
+        lines.append(f"{r['label']:<11} | {100 * r['tir_first']:>7.1f} | "
+                     f"{r['summary']['mrr']:>5.1f} | {b['rr']:>11.1f} | {b['rre_deg']:>7.2f} | "
+                     f"{100 * b['rte_m']:>6.1f} | {r['summary']['pairs']}")
+    return "\n".join(lines)
+
+
+def run_ablate(args: argparse.Namespace) -> int:
+    from ..errors import ConfigError
+
+    names = [n.strip() for n in args.variants.split(",") if n.strip()]
+    for n in names:
+        variant_overrides(n, args.teacher, args.steps)  # unknown names fail before training
+    if not args.teacher.is_file():
+        raise ConfigError(f"ablate: --teacher {args.teacher} is not a file")
+    out = Path(args.out)
+    codes = run_variants(args.config, names, args.teacher, args.steps, out, args.jobs,
+                         args.overrides)
+    failed = {n: c for n, c in codes.items() if c != 0}
+    if failed:
+        raise ConfigError(f"ablate: training failed for {failed}; see OUT/<variant>/train.out")
+    if not args.eval:
+        print("ablate: trained; no --eval bags, no table")
+        return 0
+    summaries = evaluate_students({n: out / n / "student.pt" for n in names}, args.eval,
+                                  args.max_pairs_per_bin, args.eval_set)
+    rows = [{"variant": n, "label": VARIANTS[n][0], "summary": summaries[n],
+             "tir_first": first_tir(out / n / "log.csv", args.tir_fraction)} for n in names]
+    table = format_table3(rows)
+    print(table)
+    (out / "table3.txt").write_text(table + "\n")
+    (out / "table3.json").write_text(json.dumps(
+        {"steps": args.steps, "teacher": str(args.teacher), "bags": [str(b) for b in args.eval],
+         "max_pairs_per_bin": args.max_pairs_per_bin, "tir_fraction": args.tir_fraction,
+         "rows": rows}, indent=2, default=float))
+    print(f"table: {out / 'table3.txt'}")
+    return 0
+
+
+def add_verbs(sub) -> None:
+    """Register ``ablate`` on the ``integer-ros`` subparsers."""
+    p = sub.add_parser("ablate", help="Table 3: train and score each component switched off",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", type=Path, required=True, help="training YAML")
+    p.add_argument("--teacher", type=Path, required=True, help="shared STI teacher checkpoint")
+    p.add_argument("--steps", type=int, default=100, help="stage-2 steps per variant")
+    p.add_argument("--variants", default=",".join(VARIANTS))
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--jobs", type=int, default=2, help="runs at a time (one thread each)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="training override for every variant")
+    p.add_argument("--eval", type=Path, nargs="*", default=[], help="bags with ground truth")
+    p.add_argument("--eval-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="registrator override for the evaluation")
+    p.add_argument("--max-pairs-per-bin", type=int, default=10)
+    p.add_argument("--tir-fraction", type=float, default=0.2,
+                   help="the 'first epoch' of tIR, as a fraction of stage 2")
+    p.set_defaults(func=run_ablate)
