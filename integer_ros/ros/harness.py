@@ -58,11 +58,11 @@ def ros_environment(base: dict[str, str] | None = None) -> dict[str, str]:
 # --------------------------------------------------------------------------- node process
 
 class NodeProcess:
-    """The register node as a child process (``python -m integer_ros register``)."""
+    """A node as a child process (``python -m integer_ros register``, or ``verb="adapt"``)."""
 
     def __init__(self, params_file: Path | None, log_path: Path, ros_args: list[str] = (),
-                 env: dict[str, str] | None = None):
-        cmd = [sys.executable, "-m", "integer_ros", "register", "--ros-args"]
+                 env: dict[str, str] | None = None, verb: str = "register"):
+        cmd = [sys.executable, "-m", "integer_ros", verb, "--ros-args"]
         if params_file is not None:
             cmd += ["--params-file", str(params_file)]
         cmd += list(ros_args)
