@@ -65,6 +65,35 @@ def evaluate_pairs(registrator, clouds, pairs: list[TestPair], progress: bool = 
     return outcomes
 
 
+def score_checkpoints(checkpoints: dict[str, Path], bags: list[Path], max_pairs: int,
+                      overrides: list[str], points_topic: str = "/points",
+                      pose_topic: str = "/gt/pose") -> dict[str, dict]:
+    """Each checkpoint + SC2-PCR on the same pairs of ``bags`` (default bins, pooled).
+
+    Used by the ablation and the adaptation experiment.  Returns summaries by name.
+    """
+    from .config import load_config
+    from .evaluation import DEFAULT_EDGES
+    from .registrator import Registrator
+
+    sequences = []
+    for bag in bags:
+        clouds, T, _ = load_sequence(Path(bag), points_topic, pose_topic)
+        sequences.append((clouds, make_pairs(T, DEFAULT_EDGES, 1, max_pairs)))
+    out = {}
+    for name, path in checkpoints.items():
+        cfg = load_config(RegistratorConfig, None, [f"model.checkpoint={path}",
+                                                    "registration.method=learned", *overrides])
+        reg = Registrator(cfg)
+        outcomes = []
+        for clouds, pairs in sequences:
+            outcomes += evaluate_pairs(reg, clouds, pairs)
+        out[name] = summarize(outcomes, DEFAULT_EDGES)
+        print(f"scored {name}: mRR {out[name]['mrr']:.1f} ({out[name]['pairs']} pairs)",
+              flush=True)
+    return out
+
+
 ROW_NAMES = {"learned": "learned+sc2pcr", "fpfh": "fpfh+sc2pcr", "fpfh-ransac": "fpfh+ransac"}
 
 

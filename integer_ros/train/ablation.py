@@ -95,31 +95,6 @@ def first_tir(log_csv: Path, fraction: float) -> float:
     return sum(vals) / len(vals) if vals else float("nan")
 
 
-def evaluate_students(students: dict[str, Path], bags: list[Path], max_pairs: int,
-                      overrides: list[str]) -> dict[str, dict]:
-    """Each student + SC2-PCR on the same pairs of ``bags``; summaries by variant."""
-    from ..config import RegistratorConfig, load_config
-    from ..evaluate_cli import evaluate_pairs, load_sequence
-    from ..evaluation import DEFAULT_EDGES, make_pairs, summarize
-    from ..registrator import Registrator
-
-    sequences = []
-    for bag in bags:
-        clouds, T, _ = load_sequence(bag, "/points", "/gt/pose")
-        sequences.append((clouds, make_pairs(T, DEFAULT_EDGES, 1, max_pairs)))
-    out = {}
-    for name, student in students.items():
-        cfg = load_config(RegistratorConfig, None, [f"model.checkpoint={student}",
-                                                    "registration.method=learned", *overrides])
-        reg = Registrator(cfg)
-        outcomes = []
-        for clouds, pairs in sequences:
-            outcomes += evaluate_pairs(reg, clouds, pairs)
-        out[name] = summarize(outcomes, DEFAULT_EDGES)
-        print(f"ablate: evaluated {name}: mRR {out[name]['mrr']:.1f}", flush=True)
-    return out
-
-
 def format_table3(rows: list[dict]) -> str:
     """The paper's Table 3 layout: tIR (first epoch), mRR, RR / RRE / RTE at the last bin."""
     last = rows[0]["summary"]["bins"][-1]["bin"] if rows else "[40,50)"
@@ -151,7 +126,9 @@ def run_ablate(args: argparse.Namespace) -> int:
     if not args.eval:
         print("ablate: trained; no --eval bags, no table")
         return 0
-    summaries = evaluate_students({n: out / n / "student.pt" for n in names}, args.eval,
+    from ..evaluate_cli import score_checkpoints
+
+    summaries = score_checkpoints({n: out / n / "student.pt" for n in names}, args.eval,
                                   args.max_pairs_per_bin, args.eval_set)
     rows = [{"variant": n, "label": VARIANTS[n][0], "summary": summaries[n],
              "tir_first": first_tir(out / n / "log.csv", args.tir_fraction)} for n in names]
