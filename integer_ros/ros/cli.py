@@ -54,3 +54,7 @@ def add_verbs(sub) -> None:
                                    "timing times --rate.")
     add_arguments(p)
     p.set_defaults(func=_cmd_play)
+
+    from .adapt_experiment import add_verbs as add_experiment
+
+    add_experiment(sub)

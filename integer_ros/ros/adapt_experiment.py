@@ -1,0 +1,187 @@
+"""`integer-ros adapt-experiment`: adapt to a new LiDAR from bag playback, scored before/after.
+
+What issue 6 asks a user to see, in one command::
+
+    score START on held-out pairs of --test-bag                      (before)
+    adapt node (child) <- play --adapt-bag --loop  (/points only, no poses)
+    register node (child, optional) follows the adapt node's announcements (hot swap)
+    ... for --minutes of wall time ...
+    stop all; score every kept checkpoint on the same held-out pairs (learning curve)
+    print before | after side by side; write curve.png, table.txt, experiment.json
+
+The adapt node runs exactly as in the field (``python -m integer_ros adapt``, its params
+file written here from config/adapt.yaml plus ``--set`` overrides); nothing here trains.
+The register node's hot swaps are counted from its log (``reload_weights:`` lines).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ..errors import ConfigError
+
+
+def adapt_params(base: Path | None, start: Path, ckpt_dir: Path, every: int,
+                 overrides: list[str]) -> dict:
+    """The adapt node's parameters: ``base`` YAML <- the experiment's <- ``overrides``."""
+    from ..adapt import load_adapt_config
+    from ..config import to_dict
+
+    fixed = [f"model.checkpoint={start}", f"adapt.out_dir={ckpt_dir}", "adapt.resume=false",
+             f"adapt.checkpoint_every={every}", "adapt.keep_last=100000", "node.qos=reliable"]
+    return to_dict(load_adapt_config(base, fixed + list(overrides)))
+
+
+def _write_params(path: Path, node: str, params: dict) -> Path:
+    import yaml
+
+    path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}, sort_keys=False))
+    return path
+
+
+def _checkpoints(ckpt_dir: Path, limit: int) -> list[Path]:
+    """Checkpoints after step 0, oldest first, thinned evenly to ``limit`` (the last always in)."""
+    from ..adapt import CheckpointRotation
+
+    rotation = CheckpointRotation(ckpt_dir, 1)
+    found = [p for p in reversed(rotation.checkpoints()) if rotation.step_of(p)]  # not step 0
+    if len(found) <= limit:
+        return found
+    picks = {round(i * (len(found) - 1) / (limit - 1)) for i in range(limit)}
+    return [found[i] for i in sorted(picks)]
+
+
+def run_nodes(args: argparse.Namespace, out: Path) -> dict:
+    """Adapt (and register) fed by the looping player for ``args.minutes``; what happened."""
+    from .harness import NodeProcess, ros_environment
+    from .live_eval import write_params_file
+
+    env = ros_environment()
+    params = adapt_params(args.config, args.start, out / "checkpoints", args.checkpoint_every,
+                          args.overrides)
+    adapt = NodeProcess(_write_params(out / "adapt_params.yaml", "adapt", params),
+                        out / "adapt.log", env=env, verb="adapt")
+    register = None
+    if args.register:
+        from ..config import RegisterNodeConfig, load_config
+
+        rcfg = load_config(RegisterNodeConfig, None, [f"model.checkpoint={args.start}",
+                                                      "node.qos=reliable", *args.register_set])
+        register = NodeProcess(write_params_file(out / "register_params.yaml", rcfg),
+                               out / "register.log", env=env)
+    _wait_first_checkpoint(adapt, out / "checkpoints", args.ready_timeout)
+    play = subprocess.Popen([sys.executable, "-m", "integer_ros", "play", str(args.adapt_bag),
+                             "--loop", "--rate", str(args.rate), "--topics", "/points",
+                             "--qos", "reliable", "--quiet"], env=env,
+                            stdout=open(out / "play.log", "wb"), stderr=subprocess.STDOUT)
+    t0 = time.time()
+    try:
+        while time.time() - t0 < 60.0 * args.minutes:
+            if not adapt.alive():
+                raise ConfigError(f"the adapt node exited early:\n{adapt.log_tail()}")
+            time.sleep(2.0)
+    finally:
+        play.send_signal(signal.SIGINT)
+        play.wait(30)
+        codes = {"adapt": adapt.stop(120.0)}
+        if register is not None:
+            codes["register"] = register.stop()
+    swaps = 0
+    if register is not None:
+        swaps = (out / "register.log").read_text(errors="replace").count("reload_weights:")
+    return {"t0": t0, "wall_s": time.time() - t0, "exit_codes": codes, "register_swaps": swaps}
+
+
+def _wait_first_checkpoint(adapt, ckpt_dir: Path, timeout: float) -> None:
+    """The adapt node writes its step-0 checkpoint once its model is up: the clock's start."""
+    t0 = time.time()
+    while not any(ckpt_dir.glob("adapt-*.pt")):
+        if not adapt.alive():
+            raise ConfigError(f"the adapt node exited at start:\n{adapt.log_tail()}")
+        if time.time() - t0 > timeout:
+            adapt.stop()
+            raise ConfigError(f"the adapt node was not up after {timeout:.0f} s")
+        time.sleep(0.5)
+
+
+def plot_curve(path: Path, points: list[tuple[float, float]], label: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([p[0] for p in points], [p[1] for p in points], "o-")
+    ax.set_xlabel("adaptation wall time (min)")
+    ax.set_ylabel("mRR on held-out pairs (%)")
+    ax.set_title(label)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def run_adapt_experiment(args: argparse.Namespace) -> int:
+    from ..evaluate_cli import score_checkpoints
+    from ..evaluation import format_table
+    from ..results import make_results_dir
+
+    if not args.start.is_file():
+        raise ConfigError(f"--start {args.start}: no such checkpoint")
+    out = make_results_dir(args.out, "adapt_experiment")
+    (out / "checkpoints").mkdir()
+    run = run_nodes(args, out)
+    kept = _checkpoints(out / "checkpoints", args.eval_checkpoints)
+    names = {"before": args.start, **{p.stem: p for p in kept}}
+    scores = score_checkpoints(names, [args.test_bag], args.max_pairs_per_bin, args.eval_set)
+    curve = [(0.0, scores["before"]["mrr"])] + [
+        ((p.stat().st_mtime - run["t0"]) / 60.0, scores[p.stem]["mrr"]) for p in kept]
+    last = kept[-1].stem if kept else "before"
+    table = format_table([("before (start weights)", scores["before"]),
+                          (f"after ({last})", scores[last])])
+    print(table)
+    steps = int(last.split("-")[-1]) if kept else 0
+    summary = (f"adaptation: {run['wall_s'] / 60:.1f} min wall, {steps} steps, "
+               f"{len(kept)} checkpoints scored, register hot swaps: {run['register_swaps']}, "
+               f"mRR {scores['before']['mrr']:.1f} -> {scores[last]['mrr']:.1f}")
+    print(summary)
+    (out / "table.txt").write_text(table + "\n" + summary + "\n")
+    plot_curve(out / "curve.png", curve, f"{args.test_bag.name}: adaptation from "
+                                          f"{args.start.parent.name}/{args.start.stem}")
+    (out / "experiment.json").write_text(json.dumps(
+        {"run": run, "start": str(args.start), "adapt_bag": str(args.adapt_bag),
+         "test_bag": str(args.test_bag), "curve_min_mrr": curve, "scores": scores},
+        indent=2, default=float))
+    print(f"results: {out}")
+    return 0
+
+
+def add_verbs(sub) -> None:
+    p = sub.add_parser("adapt-experiment", help="adapt to a new sensor from a bag; before/after",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--start", type=Path, required=True, help="weights to adapt (e.g. shipped)")
+    p.add_argument("--adapt-bag", type=Path, required=True, help="bag played (looping)")
+    p.add_argument("--test-bag", type=Path, required=True, help="held-out bag with /gt/pose")
+    p.add_argument("--minutes", type=float, default=15.0, help="wall time of adaptation")
+    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
+    p.add_argument("--checkpoint-every", type=int, default=20, help="steps per checkpoint")
+    p.add_argument("--config", type=Path, default=None, help="adapt params YAML")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="adapt node parameter")
+    p.add_argument("--no-register", dest="register", action="store_false",
+                   help="no register node beside the adapt node")
+    p.add_argument("--register-set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--eval-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="registrator override for scoring")
+    p.add_argument("--eval-checkpoints", type=int, default=6, help="points of the curve")
+    p.add_argument("--max-pairs-per-bin", type=int, default=10)
+    p.add_argument("--ready-timeout", type=float, default=300.0, help="s for the adapt node")
+    p.add_argument("--out", default="results")
+    p.set_defaults(func=run_adapt_experiment)
