@@ -1,1 +1,1 @@
-"""`integer-ros bench`: benchmarks that print figures (issue 7 grows the sections)."""
+"""`integer-ros bench`: benchmarks that print figures and write JSON (sections: cli.py)."""

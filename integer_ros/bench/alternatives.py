@@ -1,0 +1,125 @@
+"""`bench --sections alternatives`: the learned path against classical registration.
+
+Methods (all through :class:`~integer_ros.registrator.Registrator`, so each one is what
+``integer-ros evaluate --compare`` scores):
+
+  fpfh+ransac     Open3D FPFH + feature RANSAC (100k iterations, the reference baseline)
+  fpfh+sc2pcr     Open3D FPFH + SC2-PCR
+  learned+sc2pcr  the student network (shipped weights, else random: see ``weights``)
+
+Pairs 5-10 m apart: real KITTI frames ``REAL_GAP`` apart (~0.75 m per frame, no ground
+truth, so no success column), or simulated pairs picked by
+:func:`~integer_ros.evaluation.make_pairs` in the [5, 10) m bin, scored with
+:func:`~integer_ros.evaluation.score_pair` (RTE < 2 m, RRE < 5 deg).  Time per pair is
+``register(source, target)`` from raw scans (both scans described); ``x learned`` is the
+ratio of a method's median time to the learned path's on the same device (Open3D's RANSAC
+runs on the CPU only: in the cuda column its CPU time is set against the learned path's
+cuda time).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .common import (bench_registrator, consecutive, devices, frame_count, load_scans, resize,
+                     resolve_source, sim_config, stats_ms, synchronize)
+
+METHODS = ("fpfh-ransac", "fpfh", "learned")  # rows named as evaluate --compare names them
+REAL_GAP = 8  # ~6 m between real KITTI frames
+SIM_STRIDE = 8  # simulated pairs start every 8th frame (~8 m): distinct places
+
+
+def pick_pairs(source: str, count: int, points: int):
+    """``(scans by frame, [(target frame, source frame, TestPair or None)], description)``."""
+    kind, _ = resolve_source(source)
+    if kind == "real":
+        available = frame_count(kind)
+        n = max(1, min(count, available - REAL_GAP))
+        picks = [(*consecutive(k, REAL_GAP, available), None) for k in range(n)]
+    else:
+        from ..evaluation import make_pairs
+        from ..sim import build_trajectory
+
+        poses = build_trajectory(sim_config()).poses  # the drive load_scans simulates
+        found = make_pairs(poses, (5.0, 10.0), stride=SIM_STRIDE)[:max(1, count)]
+        picks = [(p.target, p.source, p) for p in found]
+    frames = sorted({f for t, s, _ in picks for f in (t, s)})
+    scans = load_scans(kind, frames)
+    clouds = {f: resize(c, points, seed=f) for f, c in zip(scans.frames, scans.clouds)}
+    return clouds, picks, scans.source
+
+
+def bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
+    """Time per pair (every pair ``repeats`` times) and success where the truth is known."""
+    from ..evaluation import score_pair
+
+    reg, weights = bench_registrator(device, method)
+    times, scored = [], []
+    reg.register(clouds[picks[0][1]], clouds[picks[0][0]])  # warm-up (imports, allocations)
+    for _ in range(max(1, repeats)):
+        for tgt, src, pair in picks:
+            synchronize(device)
+            t0 = time.perf_counter()
+            res = reg.register(clouds[src], clouds[tgt])
+            synchronize(device)
+            times.append(time.perf_counter() - t0)
+            if pair is not None and len(scored) < len(picks):
+                scored.append(score_pair(pair, res.T_target_source, res.converged,
+                                         res.num_inliers, res.timings_ms.get("total", 0.0)))
+    out = {**stats_ms(times), "weights": weights, "method_used": res.method}
+    if scored:
+        ok = [o for o in scored if o.success]
+        out.update(success=len(ok), scored=len(scored),
+                   rre_deg=float(np.mean([o.rre_deg for o in ok])) if ok else float("nan"),
+                   rte_m=float(np.mean([o.rte_m for o in ok])) if ok else float("nan"))
+    return out
+
+
+def run(args) -> dict:
+    from ..evaluate_cli import ROW_NAMES
+
+    clouds, picks, scans = pick_pairs(args.scan_source, getattr(args, "pairs", 3), args.points)
+    devs = devices()
+    rows = []
+    for method in METHODS:
+        # Open3D's FPFH and RANSAC run on the CPU whatever the torch device
+        row_devs = devs if method != "fpfh-ransac" else ["cpu"]
+        rows.append({"method": ROW_NAMES[method],
+                     **{d: bench_method(method, d, clouds, picks, args.repeats)
+                        for d in row_devs}})
+    learned = rows[-1]
+    for r in rows:
+        for d in devs:  # a CPU-only method is compared with the learned path on each device
+            own = r[d] if d in r else r["cpu"]
+            key = "x_learned" if d in r else f"x_learned_{d}"
+            own[key] = own["median_ms"] / learned[d]["median_ms"]
+    return {"rows": rows, "devices": devs, "scans": scans,
+            "pairs": [{"target": t, "source": s,
+                       "distance_m": None if p is None else p.distance} for t, s, p in picks],
+            "weights": learned["cpu"]["weights"],
+            "points_mean": float(np.mean([len(c) for c in clouds.values()]))}
+
+
+def format_lines(res: dict) -> list[str]:
+    devs = res["devices"]
+    dist = [p["distance_m"] for p in res["pairs"]]
+    where = (f"{min(dist):.1f}-{max(dist):.1f} m apart" if None not in dist
+             else f"{REAL_GAP} frames apart (~{0.75 * REAL_GAP:.0f} m), no ground truth")
+    lines = [f"alternatives: {len(res['pairs'])} pairs of {res['scans']}, {where}, "
+             f"{res['points_mean']:.0f} points per scan; learned weights: {res['weights']}",
+             f"{'method':<16}" + "".join(f" {d + ' med ms':>13} {d + ' p95 ms':>13} "
+                                         f"{'x learned':>9}" for d in devs)
+             + f" {'success':>8} {'RRE deg':>8} {'RTE m':>7}"]
+    for r in res["rows"]:
+        line = f"{r['method']:<16}"
+        for d in devs:
+            line += (f" {r[d]['median_ms']:>13.1f} {r[d]['p95_ms']:>13.1f} "
+                     f"{r[d]['x_learned']:>9.2f}" if d in r else
+                     f" {'(cpu)':>13} {'':>13} {r['cpu'][f'x_learned_{d}']:>9.2f}")
+        c = r["cpu"]
+        line += (f" {c['success']:>4d}/{c['scored']:<3d} {c['rre_deg']:>8.2f} {c['rte_m']:>7.2f}"
+                 if "scored" in c else f" {'n/a':>8} {'-':>8} {'-':>7}")
+        lines.append(line)
+    return lines

@@ -1,0 +1,168 @@
+"""`bench --sections stages`: the cost of each stage of one registration.
+
+Stages, on KITTI-size scans (real when present, see :func:`~.common.load_scans`):
+
+  decode       PointCloud2 bytes -> Cloud (integer_ros.pointcloud2), per scan, numpy only
+  preprocess   range crop and point cap (integer_ros.preprocess), per scan
+  voxelise     one batched level-0 sparse tensor (sparse_tensor.from_points), per scan
+  kernel maps  neighbour tables and row pairs (integer_ros.sparse_maps), per scan: the
+               first forward of a fresh tensor builds them, so this is that forward minus
+               a second one on the same tensor (maps cached); its median is the median of
+               those differences
+  backbone     the ResUNet forward with the maps cached (integer_ros.model), per scan
+  matching     one-way NN between ``matching.num_samples`` sampled features, per pair
+  sc2pcr       SC2-PCR on those correspondences, per pair
+  total        Registrator.register(source, target), raw scans in, per pair
+
+Run ``k`` uses the pair of frames ``(k, k + 1)`` (on the 11 real scans: ``k`` modulo 10).
+"""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from .common import (bench_model, bench_registrator, consecutive, devices, frame_count,
+                     load_scans, resize, stats_ms)
+
+STAGES = ("decode", "preprocess", "voxelise", "kernel maps", "backbone", "matching",
+          "sc2pcr", "total")
+PER = {"matching": "pair", "sc2pcr": "pair", "total": "pair"}
+
+
+def _message(points: np.ndarray):
+    """A PointCloud2-like object of a scan, as a driver sends it (x y z intensity)."""
+    from ..cloud import Cloud
+    from ..pointcloud2 import encode_fields
+
+    fields, step, data = encode_fields(Cloud(points))
+    return SimpleNamespace(header=SimpleNamespace(frame_id="velodyne", stamp=SimpleNamespace(
+        sec=0, nanosec=0)), height=1, width=len(points), fields=fields, point_step=step,
+        row_step=step * len(points), is_bigendian=False, is_dense=True, data=data)
+
+
+def _scan_stages(model, points, reg, device, sync) -> tuple[dict, object, np.ndarray]:
+    """Seconds of the per-scan stages of one scan; its features and keypoints."""
+    import torch
+
+    from ..pointcloud2 import cloud_from_msg
+    from ..preprocess import prepare_points
+    from ..sparse_tensor import from_points
+
+    d = reg.cfg.data
+    msg = _message(points)
+    out = {}
+    t0 = time.perf_counter()
+    cloud = cloud_from_msg(msg)
+    out["decode"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    pts = prepare_points(cloud.points, d.min_range, d.max_range, d.max_points)
+    out["preprocess"] = time.perf_counter() - t0
+    with torch.no_grad():
+        t0 = time.perf_counter()
+        batch = from_points([pts], d.voxel_size, device, model.in_channels)
+        sync()
+        out["voxelise"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        model(batch.tensor)  # builds the kernel maps of this tensor's cache
+        sync()
+        cold = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        feats = model(batch.tensor).feats  # (M, D), maps cached
+        sync()
+        out["backbone"] = time.perf_counter() - t0
+    out["kernel maps"] = max(cold - out["backbone"], 0.0)
+    return out, feats, batch.keypoints[0]
+
+
+def _pair_stages(reg, src, tgt, device, sync) -> dict:
+    """Seconds of matching and SC2-PCR on a described pair ``(feats, keypoints)``."""
+    import torch
+
+    from ..matching import match_features, sample_indices
+    from ..sc2pcr import sc2pcr
+
+    c = reg.cfg
+    (fs, ks), (ft, kt) = src, tgt
+    n, seed = c.matching.num_samples, c.registration.seed
+    i, j = (sample_indices(len(k), n, seed, device) for k in (ks, kt))
+    out = {}
+    t0 = time.perf_counter()
+    si, ti, _ = match_features(fs[i], ft[j], mode=c.matching.mode, topk=c.matching.topk)
+    sync()
+    out["matching"] = time.perf_counter() - t0
+    a = torch.as_tensor(ks, device=device)[i[si]]
+    b = torch.as_tensor(kt, device=device)[j[ti]]
+    t0 = time.perf_counter()
+    sc2pcr(a, b, c.sc2pcr, seed=c.registration.seed)
+    sync()
+    out["sc2pcr"] = time.perf_counter() - t0
+    return out
+
+
+def bench_device(device: str, repeats: int, points: int, source: str, warmup: int = 1
+                 ) -> dict:
+    """Per-stage statistics on ``device``: ``{stage: stats_ms}``, plus the setup used."""
+    from .common import synchronize
+
+    model, mcfg, weights = bench_model(device)
+    reg, _ = bench_registrator(device)
+    available = frame_count(source)
+    picks = [consecutive(k, 1, available) for k in range(warmup + repeats)]
+    frames = sorted({f for p in picks for f in p})
+    scans = load_scans(source, frames)
+    clouds = {f: resize(c, points, seed=f) for f, c in zip(frames, scans.clouds)}
+    times: dict[str, list[float]] = {s: [] for s in STAGES}
+
+    def sync() -> None:
+        synchronize(device)
+
+    for k, (ta, fb) in enumerate(picks):
+        a, b = clouds[ta], clouds[fb]
+        sa, fa, ka = _scan_stages(model, a, reg, device, sync)
+        sb, fb, kb = _scan_stages(model, b, reg, device, sync)
+        sp = _pair_stages(reg, (fa, ka), (fb, kb), device, sync)
+        t0 = time.perf_counter()
+        reg.register(b, a)
+        sync()
+        total = time.perf_counter() - t0
+        if k < warmup:
+            continue
+        for s in STAGES:
+            if s in sp:
+                times[s].append(sp[s])
+            elif s == "total":
+                times[s].append(total)
+            else:
+                times[s] += [sa[s], sb[s]]
+    return {"stats": {s: stats_ms(v) for s, v in times.items()}, "weights": weights,
+            "widths": {"channels": list(mcfg.channels), "tr_channels": list(mcfg.tr_channels)},
+            "scans": scans.source, "points_mean": float(np.mean([len(c) for c in clouds.values()])),
+            "num_samples": reg.cfg.matching.num_samples}
+
+
+def run(args) -> dict:
+    """The section's figures: one column per device (cuda only where available)."""
+    per_dev = {dev: bench_device(dev, args.repeats, args.points, args.scan_source)
+               for dev in devices()}
+    first = next(iter(per_dev.values()))
+    rows = [{"stage": s, "per": PER.get(s, "scan"),
+             **{dev: r["stats"][s] for dev, r in per_dev.items()}} for s in STAGES]
+    return {"rows": rows, "devices": list(per_dev), "weights": first["weights"],
+            "widths": first["widths"], "scans": first["scans"],
+            "points_mean": first["points_mean"], "num_samples": first["num_samples"]}
+
+
+def format_lines(res: dict) -> list[str]:
+    devs = res["devices"]
+    lines = [f"stages: {res['scans']}, {res['points_mean']:.0f} points per scan, "
+             f"{res['num_samples']} matched samples; weights: {res['weights']}; widths "
+             f"{res['widths']['channels']}/{res['widths']['tr_channels']}",
+             f"{'stage':<12} {'per':<5}" + "".join(f" {d + ' med ms':>13} {d + ' p95 ms':>13}"
+                                                   for d in devs)]
+    for r in res["rows"]:
+        lines.append(f"{r['stage']:<12} {r['per']:<5}" + "".join(
+            f" {r[d]['median_ms']:>13.1f} {r[d]['p95_ms']:>13.1f}" for d in devs))
+    return lines
