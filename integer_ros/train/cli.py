@@ -1,6 +1,8 @@
 """The ``integer-ros train`` verb (added by :func:`integer_ros.cli._add_late_verbs`).
 
-Arguments and the config are validated before torch is imported.
+Arguments and the config are validated before torch is imported.  The same verb runs
+under torchrun (``torchrun --nproc_per_node=N -m integer_ros train ...``): data-parallel
+over N processes, see docs/DISTRIBUTED.md.
 """
 
 from __future__ import annotations
@@ -53,9 +55,12 @@ def run_train(args: argparse.Namespace) -> int:
     cfg = train_config(args)
     out = Path(args.out) if args.out else Path("results") / (
         "train-" + (Path(args.config).stem if args.config else "default"))
+    from . import distributed
     from .trainer import train
 
     result = train(cfg, out, resume=args.resume)
+    if not distributed.is_main():  # DDP: under torchrun rank 0 reports
+        return 0
     print(f"student: {result.student}")
     if result.teacher_sti:
         print(f"STI teacher: {result.teacher_sti}")

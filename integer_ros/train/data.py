@@ -188,7 +188,12 @@ def build_store(source: str | Path, cfg: FramesConfig, min_range: float, max_ran
     if root.exists():  # built meanwhile by another run: keep theirs
         shutil.rmtree(tmp, ignore_errors=True)
     else:
-        os.replace(tmp, root)
+        try:
+            os.replace(tmp, root)
+        except OSError:  # another process (e.g. a rank on another node) renamed first
+            if not (root / "meta.json").is_file():
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)
     return FrameStore(root)
 
 

@@ -46,6 +46,16 @@ class CsvLog:
         self._file.close()
 
 
+class NullLog:
+    """What ranks other than 0 log to under torchrun: nothing (rank 0 writes the CSV)."""
+
+    def write(self, stats: StepStats) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def read_log(path: str | Path) -> list[dict]:
     """Rows of a training CSV as dicts of strings."""
     with open(path, newline="") as f:

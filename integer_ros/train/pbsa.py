@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from . import distributed
 from .config import PBSAConfig
 from .fgc import FGCResult
 from .losses import anchor_push_loss
@@ -36,7 +37,8 @@ def _choice(n: int, k: int, gen: torch.Generator) -> torch.Tensor:
 
 def adapt_teacher(teacher: nn.Module, inputs: list[PassInput], pass1: list[FGCResult],
                   cfg: PBSAConfig, voxel_size: float, device: torch.device,
-                  gen: torch.Generator, min_inliers: int = 3) -> tuple[nn.Module, float, int]:
+                  gen: torch.Generator | list[torch.Generator],
+                  min_inliers: int = 3) -> tuple[nn.Module, float, int]:
     """Batch-specific teacher phi from the teacher and its pass-1 clustering.
 
     Args:
@@ -46,13 +48,18 @@ def adapt_teacher(teacher: nn.Module, inputs: list[PassInput], pass1: list[FGCRe
         cfg: steps, learning rate, temperature, sample sizes.
         voxel_size: the network's input voxel.
         device: where phi runs.
-        gen: CPU generator for the positive samples.
+        gen: CPU generator for the positive samples (or one per pair).
         min_inliers: pairs with fewer pass-1 inliers have no pose to trust (their A+ is
             noise) and take no part.
 
     Returns:
         (phi, mean PBSA loss of the first step or NaN, hard samples used).  When no pair
         qualifies, phi is the teacher itself.
+
+    Under torchrun (DDP) phi is adapted on the hard samples of the *global* batch: the
+    loss is normalised by the plan size over all ranks and phi's gradients are summed
+    over ranks, so every rank holds the same phi, the one a single process would adapt
+    on the whole batch.  A rank without hard samples still steps phi with the others.
     """
     from ..model import forward_points
 
@@ -60,9 +67,12 @@ def adapt_teacher(teacher: nn.Module, inputs: list[PassInput], pass1: list[FGCRe
     for k, res in enumerate(pass1):
         hard = res.hard[: cfg.max_hard]
         if len(hard) and len(res.inliers) >= min_inliers:
-            pos = res.inliers[_choice(len(res.inliers), cfg.num_pos, gen).to(hard.device)]
+            g = gen[k] if isinstance(gen, list) else gen
+            pos = res.inliers[_choice(len(res.inliers), cfg.num_pos, g).to(hard.device)]
             plan.append((k, pos, hard, res.a_pos))
-    if not plan or cfg.steps == 0:
+    ddp = distributed.active()  # DDP: the plan of the global batch decides
+    n_plan = int(distributed.all_reduce(len(plan))) if ddp else len(plan)
+    if not n_plan or cfg.steps == 0:
         return teacher, float("nan"), 0
     phi = copy.deepcopy(teacher).requires_grad_(True)
     phi.eval()  # BN keeps the teacher's running statistics: phi must label like it
@@ -70,18 +80,24 @@ def adapt_teacher(teacher: nn.Module, inputs: list[PassInput], pass1: list[FGCRe
     clouds = [p for inp in inputs for p in inp.points]
     first = float("nan")
     for it in range(cfg.steps):
-        outs = forward_points(phi, clouds, voxel_size, device)
         loss = 0.0
-        for k, pos, hard, a_pos in plan:
-            fp = outs[2 * k][1][inputs[k].sample_p]  # (N, D) phi features of the sample
-            fq = outs[2 * k + 1][1][inputs[k].sample_q]
-            loss = loss + anchor_push_loss(a_pos, fp[pos[:, 0]] - fq[pos[:, 1]],
-                                           fp[hard[:, 0]] - fq[hard[:, 1]], cfg.temperature)
-        loss = loss / len(plan)
+        if plan:  # DDP: a rank without hard samples adds a zero gradient
+            outs = forward_points(phi, clouds, voxel_size, device)
+            for k, pos, hard, a_pos in plan:
+                fp = outs[2 * k][1][inputs[k].sample_p]  # (N, D) phi features of the sample
+                fq = outs[2 * k + 1][1][inputs[k].sample_q]
+                loss = loss + anchor_push_loss(a_pos, fp[pos[:, 0]] - fq[pos[:, 1]],
+                                               fp[hard[:, 0]] - fq[hard[:, 1]],
+                                               cfg.temperature)
+            loss = loss / n_plan
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        if plan:
+            loss.backward()
+        if ddp:  # DDP: the sum of the ranks' shares is the global batch's gradient
+            distributed.reduce_grads(phi.parameters(), mean=False)
         opt.step()
         if it == 0:
-            first = float(loss.detach())
+            first = float(loss.detach()) if plan else 0.0
+            first = distributed.all_reduce(first) if ddp else first
     phi.requires_grad_(False)
     return phi, first, int(sum(len(h) for _, _, h, _ in plan))

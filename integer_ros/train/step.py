@@ -14,6 +14,8 @@ and the learning-rate schedule; ``step(pairs)`` runs for one mini-batch of real 
 
 Randomness is a pure function of ``(seed, step)``, so a resumed run repeats an
 uninterrupted one.  Ground-truth poses are read only in :func:`_tir`, after the labels.
+Under torchrun the batch is this rank's slice of the global batch; the lines marked
+``DDP`` keep every rank's student, teacher and phi identical (docs/DISTRIBUTED.md).
 """
 
 from __future__ import annotations
@@ -27,12 +29,13 @@ from torch import nn
 
 from ..config import ModelConfig, resolve_device
 from ..preprocess import voxel_downsample
+from . import distributed
 from .config import TrainConfig
-from .data import ScanPair, step_rng
+from .data import ScanPair
 from .fgc import FGCResult, dense_labels, mine, residuals, sparse_labels
 from .losses import anchor_corr_loss, hardest_contrastive
-from .optim import (NAN, Optimised, StepStats, build_model, choice, ema_update, generator,
-                    prepare, sample)
+from .optim import (NAN, Optimised, StepStats, build_model, choice, ema_update, prepare,
+                    sample)
 from .pbsa import PassInput, adapt_teacher
 
 TS_STREAM = 12  # rng stream of stage-2 steps (data.py draws pairs from stream 2)
@@ -81,24 +84,25 @@ class TeacherStudentStep(Optimised):
         """
         t0 = time.perf_counter()
         c = self.cfg
-        rng = step_rng(c.seed, TS_STREAM, self.step_count)
-        gen = generator(rng)
-        dense = [(prepare(p.source, c, rng), prepare(p.target, c, rng)) for p in pairs]
+        # one stream for the batch; DDP: one per pair of the global batch
+        rngs, gens = distributed.step_streams(c.seed, TS_STREAM, self.step_count, len(pairs))
+        dense = [(prepare(p.source, c, r), prepare(p.target, c, r))
+                 for p, r in zip(pairs, rngs)]
         # 1-2. teacher features and FGCM pass 1
-        kps, inputs, pass1 = self._teacher_pass(dense, gen)
+        kps, inputs, pass1 = self._teacher_pass(dense, gens)
         # 3. PBSA -> phi, FGCM pass 2 (the labelling pass)
         pass2, loss_pbsa, n_hard = pass1, NAN, 0
         if c.pbsa.enabled:
-            pass2, loss_pbsa, n_hard = self._adapted_pass(dense, kps, inputs, pass1, gen)
+            pass2, loss_pbsa, n_hard = self._adapted_pass(dense, kps, inputs, pass1, gens)
         # 4. n_c dense labels per pair (keypoint rows)
         labels = []
         for k, res in enumerate(pass2):
             rows = torch.stack([inputs[k].sample_p[res.inliers[:, 0]],
                                 inputs[k].sample_q[res.inliers[:, 1]]], 1)
             labels.append(dense_labels(rows, kps[2 * k], kps[2 * k + 1], res.T_target_source,
-                                       c.fgc, gen))
+                                       c.fgc, gens[k]))
         # 5. student update (ABCont + MDS), 6. EMA teacher
-        parts = self._student_update(dense, kps, labels, pass2, gen)
+        parts = self._student_update(dense, kps, labels, pass2, gens)
         lr = self._apply(self.student, parts["loss"])
         ema_update(self.teacher, self.student, c.teacher_student.ema_momentum)
         stats = StepStats(
@@ -116,10 +120,16 @@ class TeacherStudentStep(Optimised):
             fgc_time_pass1=float(sum(r.seconds for r in pass1)),
             fgc_time_pass2=float(sum(r.seconds for r in pass2)) if pass2 is not pass1 else NAN,
             gap=gap, seconds=time.perf_counter() - t0)
+        stats = distributed.reduce_stats(stats)  # DDP: the global batch's statistics
         self.step_count += 1
         return stats
 
-    def _teacher_pass(self, dense, gen):
+    def _apply(self, model: nn.Module, loss: torch.Tensor) -> float:
+        if distributed.active():  # DDP: gradients and BN statistics averaged over ranks
+            return distributed.apply_step(self, model, loss)
+        return super()._apply(model, loss)
+
+    def _teacher_pass(self, dense, gens):
         """Teacher features of the dense views, FGC samples, and FGCM pass 1."""
         from ..model import forward_points
 
@@ -128,18 +138,18 @@ class TeacherStudentStep(Optimised):
             out = forward_points(self.teacher, [x for d in dense for x in d],
                                  c.data.voxel_size, dev)
         kps = [torch.from_numpy(kp).to(dev) for kp, _ in out]
-        inputs = [PassInput(dense[k], sample(len(kps[2 * k]), c.fgc.num_samples, gen, dev),
-                            sample(len(kps[2 * k + 1]), c.fgc.num_samples, gen, dev))
+        inputs = [PassInput(dense[k], sample(len(kps[2 * k]), c.fgc.num_samples, gens[k], dev),
+                            sample(len(kps[2 * k + 1]), c.fgc.num_samples, gens[k], dev))
                   for k in range(len(dense))]
         return kps, inputs, self._fgc(inputs, kps, [f for _, f in out])
 
-    def _adapted_pass(self, dense, kps, inputs, pass1, gen):
+    def _adapted_pass(self, dense, kps, inputs, pass1, gens):
         """PBSA on a transient copy phi of the teacher, then FGCM pass 2 with phi."""
         from ..model import forward_points
 
         c = self.cfg
         phi, loss, n_hard = adapt_teacher(self.teacher, inputs, pass1, c.pbsa,
-                                          c.data.voxel_size, self.device, gen,
+                                          c.data.voxel_size, self.device, gens,
                                           c.fgc.min_inliers)
         if phi is self.teacher:  # nothing to adapt on: pass 1 stands
             return pass1, loss, n_hard
@@ -159,7 +169,7 @@ class TeacherStudentStep(Optimised):
                             c.fgc, c.sc2pcr, c.matching.mode))
         return out
 
-    def _student_update(self, dense, kps, labels, results, gen) -> dict:
+    def _student_update(self, dense, kps, labels, results, gens) -> dict:
         """The student's loss: ABCont on the dense views + lambda_1 ABCont on the sparse."""
         from ..model import forward_points
 
@@ -175,15 +185,16 @@ class TeacherStudentStep(Optimised):
         total, reg_sum, corr_sum, sparse_sum, n_sparse = 0.0, 0.0, 0.0, 0.0, 0
         for k, res in enumerate(results):
             f_p, f_q = outs[2 * k][1], outs[2 * k + 1][1]
-            reg, corr = self._abcont(f_p, f_q, kps[2 * k], kps[2 * k + 1], labels[k], res, gen)
+            reg, corr = self._abcont(f_p, f_q, kps[2 * k], kps[2 * k + 1], labels[k], res,
+                                     gens[k])
             term = reg + c.abcont.lambda_corr * corr
             reg_sum, corr_sum = reg_sum + float(reg.detach()), corr_sum + float(corr.detach())
             if c.mds.enabled:
                 (sk_p, sf_p), (sk_q, sf_q) = outs[2 * (n + k)], outs[2 * (n + k) + 1]
                 sk_p, sk_q = torch.from_numpy(sk_p).to(dev), torch.from_numpy(sk_q).to(dev)
-                lab = (sparse_labels(sk_p, sk_q, res.T_target_source, c.fgc, gen)
+                lab = (sparse_labels(sk_p, sk_q, res.T_target_source, c.fgc, gens[k])
                        if len(labels[k]) else torch.zeros(0, 2, dtype=torch.int64, device=dev))
-                s_reg, s_corr = self._abcont(sf_p, sf_q, sk_p, sk_q, lab, res, gen)
+                s_reg, s_corr = self._abcont(sf_p, sf_q, sk_p, sk_q, lab, res, gens[k])
                 s_term = s_reg + c.abcont.lambda_corr * s_corr
                 term = term + c.mds.lambda_sparse * s_term
                 sparse_sum, n_sparse = sparse_sum + float(s_term.detach()), n_sparse + len(lab)

@@ -6,7 +6,8 @@ centre, so the two fragments sample the shared surfaces differently, as two LiDA
 positions would.  The transform between them is exact, so the teacher can learn with
 the ordinary supervised loss and no pose is ever needed.
 
-:class:`TeacherInitStep` is stage 1 of training: one such pair per scan, L_reg.
+:class:`TeacherInitStep` is stage 1 of training: one such pair per scan, L_reg.  Under
+torchrun the lines marked ``DDP`` keep every rank's model identical (docs/DISTRIBUTED.md).
 """
 
 from __future__ import annotations
@@ -20,10 +21,10 @@ import torch
 from torch import nn
 
 from ..geometry import make_transform, rotation_about_axis, transform_points, yaw_rotation
+from . import distributed
 from .config import STIConfig, TrainConfig
-from .data import step_rng
 from .losses import hardest_contrastive, positives_from_transform
-from .optim import Optimised, StepStats, generator, prepare
+from .optim import Optimised, StepStats, prepare
 
 STI_STREAM = 11  # rng stream of stage-1 steps (data.py draws frames from stream 1)
 
@@ -136,9 +137,9 @@ class TeacherInitStep(Optimised):
 
         t0 = time.perf_counter()
         c, dev = self.cfg, self.device
-        rng = step_rng(c.seed, STI_STREAM, self.step_count)
-        gen = generator(rng)
-        frags = [make_fragment_pair(prepare(s, c, rng), c.sti, rng) for s in scans]
+        # one stream for the batch; DDP: one per scan of the global batch
+        rngs, gens = distributed.step_streams(c.seed, STI_STREAM, self.step_count, len(scans))
+        frags = [make_fragment_pair(prepare(s, c, r), c.sti, r) for s, r in zip(scans, rngs)]
         self.model.train()
         outs = forward_points(self.model, [x for f in frags for x in (f.source, f.target)],
                               c.data.voxel_size, dev)
@@ -148,8 +149,8 @@ class TeacherInitStep(Optimised):
             T = torch.as_tensor(frag.T_target_source, dtype=torch.float32, device=dev)
             pairs = positives_from_transform(torch.from_numpy(kp_s).to(dev),
                                              torch.from_numpy(kp_t).to(dev), T,
-                                             c.data.voxel_size, c.loss, gen)
-            reg = hardest_contrastive(f_s, f_t, pairs, c.loss, gen)
+                                             c.data.voxel_size, c.loss, gens[k])
+            reg = hardest_contrastive(f_s, f_t, pairs, c.loss, gens[k])
             total = total + reg.total
             npos += len(pairs)
         n = len(frags)
@@ -158,8 +159,14 @@ class TeacherInitStep(Optimised):
         stats = StepStats("sti", self.step_count, lr, float(loss.detach()),
                           loss_reg=float(loss.detach()),
                           num_labels=npos / n, seconds=time.perf_counter() - t0)
+        stats = distributed.reduce_stats(stats)  # DDP: the global batch's statistics
         self.step_count += 1
         return stats
+
+    def _apply(self, model: nn.Module, loss: torch.Tensor) -> float:
+        if distributed.active():  # DDP: gradients and BN statistics averaged over ranks
+            return distributed.apply_step(self, model, loss)
+        return super()._apply(model, loss)
 
     def state_dict(self) -> dict:
         return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),

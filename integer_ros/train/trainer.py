@@ -10,22 +10,27 @@ The loop reads as the method does::
 ``OUT/last.pt`` holds everything needed to continue (weights, teacher, optimizer, stage,
 step, RNG); every step's randomness is a function of (seed, step), so a run killed and
 resumed ends bit-identical to an uninterrupted one on the same machine.
+
+Under torchrun (``torchrun --nproc_per_node=N -m integer_ros train ...``) every rank runs
+this loop on its slice of the global batch and rank 0 alone writes files; the lines
+marked ``DDP`` are all that changes (integer_ros/train/distributed.py, docs/DISTRIBUTED.md).
 """
 
 from __future__ import annotations
 
 import copy
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
 
 from ..config import resolve_device, to_dict
 from ..errors import CheckpointError, ConfigError
+from . import distributed
 from .config import TrainConfig
 from .data import PairSchedule, load_pairs, open_stores, sti_frames
-from .logs import CsvLog, plot_log
+from .logs import CsvLog, NullLog, plot_log
 from .optim import StepStats, build_model
 from .step import TeacherStudentStep
 from .sti import TeacherInitStep
@@ -86,28 +91,33 @@ def _save_last(out_dir: Path, cfg: TrainConfig, stage: str, stepper, global_step
     """The resume checkpoint: trained weights, optimizer, teacher, stage, step, RNG."""
     from ..checkpoint import save_checkpoint
 
-    if stage == "ts":
-        stepper.save(out_dir / LAST, global_step=global_step)
-        return
-    extra = {"stage": stage, "stage_step": stepper.step_count, "seed": cfg.seed,
-             "torch_rng": torch.get_rng_state()}
-    save_checkpoint(out_dir / LAST, stepper.model, cfg.model, to_dict(cfg), extra,
-                    stepper.optimizer.state_dict(), global_step)
+    if distributed.is_main():  # DDP: rank 0 writes; the unwrapped modules, as always
+        if stage == "ts":
+            stepper.save(out_dir / LAST, extra=distributed.record(), global_step=global_step)
+        else:
+            extra = {"stage": stage, "stage_step": stepper.step_count, "seed": cfg.seed,
+                     "torch_rng": torch.get_rng_state(), **distributed.record()}
+            save_checkpoint(out_dir / LAST, stepper.model, cfg.model, to_dict(cfg), extra,
+                            stepper.optimizer.state_dict(), global_step)
+    distributed.barrier()  # DDP: no rank goes past a checkpoint before it is on disk
 
 
 def _save_model(path: Path, model, cfg: TrainConfig, role: str, stepper, step: int) -> Path:
     from ..checkpoint import save_checkpoint
 
     extra = {"role": role, "sources": list(cfg.frames.sources), "stage_step": stepper.step_count,
-             "seed": cfg.seed, "voxel_size": cfg.data.voxel_size}
-    return save_checkpoint(path, model, cfg.model, to_dict(cfg), extra, None, step)
+             "seed": cfg.seed, "voxel_size": cfg.data.voxel_size, **distributed.record()}
+    if distributed.is_main():  # DDP: rank 0 writes
+        path = save_checkpoint(path, model, cfg.model, to_dict(cfg), extra, None, step)
+    distributed.barrier()
+    return Path(path)
 
 
 def _bar(total: int, start: int, desc: str, enabled: bool):
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=start, desc=desc, unit="step", disable=not enabled,
-                dynamic_ncols=True)
+    return tqdm(total=total, initial=start, desc=desc, unit="step",
+                disable=not (enabled and distributed.is_main()), dynamic_ncols=True)
 
 
 def _postfix(stats: StepStats) -> dict:
@@ -133,9 +143,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False) -> TrainR
         ConfigError: resuming with another config.  DatasetError: unusable sources.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     device = resolve_device(cfg.model.device)
-    with _torch_settings(cfg, device):
+    # DDP: under torchrun, join the process group (gloo on CPU, nccl on cuda:LOCAL_RANK)
+    with distributed.process_group(device) as device, _torch_settings(cfg, device):
         return _train(cfg, out, resume, device)
 
 
@@ -154,18 +164,31 @@ def _torch_settings(cfg: TrainConfig, device: torch.device):
         torch.use_deterministic_algorithms(saved[1], warn_only=saved[2])
 
 
-def _train(cfg: TrainConfig, out: Path, resume: bool, device: torch.device) -> TrainResult:
+def _start(cfg: TrainConfig, out: Path, resume: bool, device: torch.device) -> dict | None:
+    """The results folder, the resume state (None for a fresh run) and config.yaml."""
     import yaml
 
+    out.mkdir(parents=True, exist_ok=True)
     state = _read_resume(out, cfg, device) if resume else None
     if not resume and (out / LAST).exists():
         raise CheckpointError(f"{out / LAST} exists: pass --resume to continue, or another --out")
     (out / CONFIG_YAML).write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
-    stores = open_stores(cfg.frames, cfg.data.min_range, cfg.data.max_range, cfg.log.progress)
+    return state
+
+
+def _train(cfg: TrainConfig, out: Path, resume: bool, device: torch.device) -> TrainResult:
+    # DDP: rank 0 reads last.pt (on the CPU) and writes config.yaml; every rank gets the state
+    state = distributed.on_main(lambda: _start(
+        cfg, out, resume, torch.device("cpu") if distributed.active() else device))
+    # DDP: local rank 0 builds the frame stores, the other ranks of its machine reuse them
+    stores = distributed.local_first(lambda: open_stores(
+        cfg.frames, cfg.data.min_range, cfg.data.max_range,
+        cfg.log.progress and distributed.is_main()))
     stage = state["extra"]["stage"] if state else "sti"
     if state:
         torch.set_rng_state(state["extra"]["torch_rng"].cpu())
-    log = CsvLog(out / LOG_CSV, (stage, state["extra"]["stage_step"]) if state else None)
+    log = (CsvLog(out / LOG_CSV, (stage, state["extra"]["stage_step"]) if state else None)
+           if distributed.is_main() else NullLog())  # DDP: rank 0 logs
     final: dict = {}
     try:
         teacher, sti_steps = _stage1(cfg, out, state, stores, log, device, final)
@@ -173,7 +196,9 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, device: torch.device) -> T
     finally:
         log.close()
     student = _save_model(out / STUDENT, ts.student, cfg, "student", ts, sti_steps + ts.step_count)
-    plot_log(out / LOG_CSV, out / CURVES_PNG)
+    if distributed.is_main():  # DDP: rank 0 plots
+        plot_log(out / LOG_CSV, out / CURVES_PNG)
+    distributed.barrier()
     teacher_sti = out / TEACHER_STI if cfg.sti.enabled else None
     return TrainResult(out, student, teacher_sti, out / LAST, out / LOG_CSV, out / CURVES_PNG,
                        final)
@@ -182,6 +207,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, device: torch.device) -> T
 def _stage1(cfg, out, state, stores, log, device, final):
     """Synthetic teacher initialisation; returns the teacher and the stage's length."""
     teacher = _initial_teacher(cfg, device)
+    distributed.broadcast_module(teacher)  # DDP: every rank starts from rank 0's weights
     sti = TeacherInitStep(cfg, teacher, device)
     steps = cfg.sti.steps if cfg.sti.enabled else 0
     if state and state["extra"]["stage"] != "sti":
@@ -192,7 +218,9 @@ def _stage1(cfg, out, state, stores, log, device, final):
     lengths = [len(s) for s in stores]
     bar = _bar(steps, sti.step_count, "stage 1 STI", cfg.log.progress)
     while sti.step_count < steps:
-        picks = sti_frames(lengths, cfg.sti.batch_size, cfg.seed, sti.step_count)
+        # DDP: the global batch of the step, this rank's slice of it
+        picks = distributed.shard(sti_frames(lengths, distributed.global_batch(
+            cfg.sti.batch_size), cfg.seed, sti.step_count))
         stats = sti.step([stores[s].scan(f) for s, f in picks])
         _record(cfg, out, log, bar, stats, final, sti, "sti", sti.step_count, steps)
     bar.close()
@@ -222,20 +250,24 @@ def _stage2(cfg, out, state, stores, log, device, final, teacher, sti_steps):
     ts_cfg = cfg.teacher_student
     student = (copy.deepcopy(teacher) if ts_cfg.student_init == "teacher"
                else build_model(cfg.model, cfg.seed + 1, device))
+    distributed.broadcast_module(student)  # DDP: every rank starts from rank 0's weights
     ts = TeacherStudentStep(cfg, student, copy.deepcopy(teacher), device)
     if state and state["extra"]["stage"] == "ts":
         ts.load_state_dict({"student": state["weights"], "teacher": state["extra"]["teacher"],
                             "optimizer": state["optimizer"],
                             "step": state["extra"]["stage_step"]})
-    schedule = PairSchedule([len(s) for s in stores], cfg.pairs, ts_cfg.steps, cfg.seed)
+    # DDP: the schedule draws the global batch (per-process batch_size x world size)
+    pairs_cfg = replace(cfg.pairs, batch_size=distributed.global_batch(cfg.pairs.batch_size))
+    schedule = PairSchedule([len(s) for s in stores], pairs_cfg, ts_cfg.steps, cfg.seed)
     bar = _bar(ts_cfg.steps, ts.step_count, "stage 2 teacher-student", cfg.log.progress)
     while ts.step_count < ts_cfg.steps:
         step = ts.step_count
-        stats = ts.step(load_pairs(stores, schedule.pairs(step)), gap=schedule.gap(step))
+        picks = distributed.shard(schedule.pairs(step))  # DDP: this rank's slice
+        stats = ts.step(load_pairs(stores, picks), gap=schedule.gap(step))
         _record(cfg, out, log, bar, stats, final, ts, "ts", sti_steps + ts.step_count,
                 ts_cfg.steps)
     bar.close()
-    if ts_cfg.steps == 0 or not (out / LAST).is_file():
+    if ts_cfg.steps == 0 or not distributed.broadcast_object((out / LAST).is_file()):
         _save_last(out, cfg, "ts", ts, sti_steps + ts.step_count)
     return ts
 
@@ -248,5 +280,5 @@ def _record(cfg, out, log, bar, stats, final, stepper, stage, global_step, steps
     final[stage] = stats.as_dict()
     if stepper.step_count % cfg.log.checkpoint_every == 0 or stepper.step_count == steps:
         _save_last(out, cfg, stage, stepper, global_step)
-    if stepper.step_count % cfg.log.plot_every == 0:
+    if stepper.step_count % cfg.log.plot_every == 0 and distributed.is_main():  # DDP: rank 0
         plot_log(out / LOG_CSV, out / CURVES_PNG)
