@@ -180,7 +180,7 @@ def _add_late_verbs(sub) -> None:
     """Verbs whose modules arrive with later features; absent modules add nothing."""
     import importlib
 
-    for name in ("integer_ros.ros.cli", "integer_ros.train.cli", "integer_ros.train.ablation",
+    for name in ("integer_ros.ros.cli", "integer_ros.ros.soak", "integer_ros.train.cli", "integer_ros.train.ablation",
                  "integer_ros.bench.cli"):
         try:
             mod = importlib.import_module(name)

@@ -21,8 +21,6 @@ from __future__ import annotations
 import importlib
 import os
 import random
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -63,16 +61,8 @@ def _adapt_process(params_file: Path, log_path: Path, env: dict, name: str):
     """The adapt node as a child, with NodeProcess's log, ``alive`` and SIGINT ``stop``."""
     from ..ros.harness import NodeProcess
 
-    class AdaptProcess(NodeProcess):
-        def __init__(self) -> None:  # NodeProcess's own __init__ starts the register node
-            self.cmd = [sys.executable, "-m", "integer_ros", "adapt", "--ros-args",
-                        "--params-file", str(params_file), "-r", f"points:={TOPIC}",
-                        "-r", f"__node:={name}"]
-            self.log_path, self._log = log_path, open(log_path, "wb")
-            self.proc = subprocess.Popen(self.cmd, env=env, stdout=self._log,
-                                         stderr=subprocess.STDOUT)
-
-    return AdaptProcess()
+    return NodeProcess(params_file, log_path, ["-r", f"points:={TOPIC}", "-r",
+                                               f"__node:={name}"], env, verb="adapt")
 
 
 def _params_file(path: Path, cfg) -> Path:

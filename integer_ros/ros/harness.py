@@ -66,7 +66,7 @@ class NodeProcess:
         if params_file is not None:
             cmd += ["--params-file", str(params_file)]
         cmd += list(ros_args)
-        self.cmd, self.log_path = cmd, log_path
+        self.cmd, self.log_path, self.verb = cmd, log_path, verb
         self._log = open(log_path, "wb")
         self.proc = subprocess.Popen(cmd, env=env or ros_environment(), stdout=self._log,
                                      stderr=subprocess.STDOUT)
@@ -281,11 +281,11 @@ class RosGraph:
 
 
 def wait_until(cond, timeout: float, what: str, node_proc: NodeProcess | None = None) -> None:
-    """Poll ``cond`` every 50 ms; BagError naming ``what`` on timeout or a dead node."""
+    """Poll ``cond`` every 50 ms; IntegerRosError naming ``what`` on timeout or a dead node."""
     deadline = time.monotonic() + timeout
     while not cond():
         if node_proc is not None and not node_proc.alive():
-            raise IntegerRosError(f"the register node exited ({node_proc.proc.returncode}) "
+            raise IntegerRosError(f"the {node_proc.verb} node exited ({node_proc.proc.returncode}) "
                                   f"before {what}:\n{node_proc.log_tail()}")
         if time.monotonic() > deadline:
             raise IntegerRosError(f"timed out after {timeout:.0f} s waiting for {what}")

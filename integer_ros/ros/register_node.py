@@ -204,6 +204,8 @@ class RegisterNode(Node):
                 else:
                     self._process_pair(*item)
             except Exception as err:  # noqa: BLE001 - one bad scan must not stop the node
+                if not self.context.ok():
+                    return  # shutting down mid-scan: the publishers went away, not an error
                 self._count("worker_errors")
                 self.get_logger().error(f"registration failed with {type(err).__name__}: {err}",
                                         throttle_duration_sec=LOG_THROTTLE_S)

@@ -40,11 +40,7 @@ class AdaptProcess(NodeProcess):
     def __init__(self, params: dict, log_path: Path, env: dict):
         params_file = log_path.with_suffix(".yaml")
         params_file.write_text(yaml.safe_dump({"adapt": {"ros__parameters": params}}))
-        self.cmd = [sys.executable, "-m", "integer_ros", "adapt", "--ros-args",
-                    "--params-file", str(params_file)]
-        self.log_path, self._log = log_path, open(log_path, "wb")
-        self.proc = subprocess.Popen(self.cmd, env=env, stdout=self._log,
-                                     stderr=subprocess.STDOUT)
+        super().__init__(params_file, log_path, env=env, verb="adapt")
 
     def kill9(self) -> None:
         self.proc.send_signal(signal.SIGKILL)
