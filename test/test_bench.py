@@ -126,3 +126,15 @@ def test_memory_section_reads_the_peak_rss_of_both_nodes(tmp_path, capsys):
 
 def test_unknown_section_is_refused():
     assert main(["bench", "--sections", "gpu-magic"]) == 2
+
+
+@pytest.mark.slow  # two torchrun launches (~30-60 s)
+def test_ddp_section_times_one_and_two_processes(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--sections", "ddp", "--ddp-configs", "smoke", "--ddp-steps", "2",
+                 "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["ddp"]["rows"]
+    assert sorted((r["stage"], r["procs"]) for r in rows) == [("sti", 1), ("sti", 2),
+                                                              ("ts", 1), ("ts", 2)]
+    assert all(r["s_per_step"] > 0 and r["global_batch"] == r["procs"] for r in rows)
+    assert "speedup" in capsys.readouterr().out

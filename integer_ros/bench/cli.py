@@ -10,6 +10,7 @@ this file only parses the options, states the machine and dispatches:
   memory        peak RSS of the register and adapt nodes (ROS 2)   (memory.py)
   train         teacher-student step and FGCM pass                 (training.py)
   alternatives  FPFH+RANSAC, FPFH+SC2-PCR and the learned path     (alternatives.py)
+  ddp           training steps/s with 1 and 2 torchrun processes   (ddp.py)
 
 Timings are median and p95 over ``--repeats`` runs; sections that run torch add a cuda
 column where CUDA is available.  Heavy imports wait until a section runs.
@@ -26,7 +27,7 @@ from pathlib import Path
 
 MODULES = {"sim": "simulator", "stages": "stages", "sc2pcr": "sc2pcr_sweep",
            "scaling": "scaling", "memory": "memory", "train": "training",
-           "alternatives": "alternatives"}
+           "alternatives": "alternatives", "ddp": "ddp"}
 SECTIONS = tuple(MODULES)
 
 
@@ -57,6 +58,11 @@ def add_verbs(sub) -> None:
     p.add_argument("--gap", type=int, default=1, help="train: frame gap of the pairs (1)")
     p.add_argument("--adapt-steps", type=int, default=1,
                    help="memory: adaptation steps before the adapt node is measured (1)")
+    p.add_argument("--ddp-steps", type=int, default=4,
+                   help="ddp: steps of each stage per run (first one untimed; default 4)")
+    p.add_argument("--ddp-configs", default="smoke,kitti",
+                   help="ddp: smoke (tiny) and/or kitti (shipped widths)")
+    p.add_argument("--ddp-device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--json", type=Path, default=None, help="write the figures here")
     p.set_defaults(func=run_bench)
 

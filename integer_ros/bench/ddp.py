@@ -167,3 +167,16 @@ def format_ddp(rows: list[dict]) -> str:
     lines.append("batch: pairs (STI: scans) per step over all processes; speedup: pairs/s "
                  "over 1 process; s/step: slowest rank, median after the first step")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------- `integer-ros bench` section
+
+def run(args) -> dict:
+    """``bench --sections ddp``: 1 and 2 processes, ``--ddp-configs``, ``--ddp-steps``."""
+    configs = tuple(c.strip() for c in args.ddp_configs.split(",") if c.strip())
+    device = "cuda" if args.ddp_device == "cuda" else "cpu"
+    return {"rows": bench_ddp(args.ddp_steps, [1, 2], configs, device)}
+
+
+def format_lines(res: dict) -> list[str]:
+    return format_ddp(res["rows"]).splitlines()
