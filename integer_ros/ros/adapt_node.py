@@ -27,6 +27,7 @@ from ..adapt import AdaptNodeConfig
 from ..errors import CloudFormatError
 from .msgs import cloud_from_msg, stamp_to_ns
 from .spin import run_node
+from .stats import period_alarms
 from .params import declare_config
 from .register_node import WEIGHTS_QOS, input_qos
 
@@ -227,12 +228,8 @@ class AdaptNode(Node):
         if period["rejections"]:
             level = DiagnosticStatus.WARN
             parts.append(f"update refused ({self._last_rejection})")
-        if period["bad_messages"]:
-            level = DiagnosticStatus.WARN
-            parts.append(f"{period['bad_messages']} bad messages skipped")
-        if period["worker_errors"]:
-            level = DiagnosticStatus.ERROR
-            parts.append(f"{period['worker_errors']} training steps raised errors")
+        level = period_alarms(period, level, parts, "training steps", DiagnosticStatus.WARN,
+                              DiagnosticStatus.ERROR)
         return level, "; ".join(parts)
 
     def diagnostics(self) -> DiagnosticStatus:

@@ -36,7 +36,7 @@ from .msgs import (cloud_from_msg, ns_to_stamp, odometry_msg, pose_stamped_msg,
 from .pairing import DropOldestQueue, StampPairer
 from .spin import run_node
 from .params import current_value, declare_config
-from .stats import RollingStats
+from .stats import RollingStats, period_alarms
 
 NODE_NAME = "register"
 MIN_SAMPLES = 3  # fewer sampled keypoints than this cannot be registered
@@ -395,12 +395,8 @@ class RegisterNode(Node):
         if period["dropped"]:
             level = DiagnosticStatus.WARN
             parts.append(f"falling behind: {period['dropped']} scans dropped")
-        if period["bad_messages"]:
-            level = DiagnosticStatus.WARN
-            parts.append(f"{period['bad_messages']} bad messages skipped")
-        if period["worker_errors"]:
-            level = DiagnosticStatus.ERROR
-            parts.append(f"{period['worker_errors']} registrations raised errors")
+        level = period_alarms(period, level, parts, "registrations", DiagnosticStatus.WARN,
+                              DiagnosticStatus.ERROR)
         return level, "; ".join(parts)
 
     def diagnostics(self) -> DiagnosticStatus:

@@ -41,3 +41,25 @@ class RollingStats:
     def clear(self) -> None:
         with self._lock:
             self._data.clear()
+
+
+def period_alarms(period, level: int, parts: list[str], failing: str,
+                  warn: int, error: int) -> int:
+    """The alarms both nodes raise for a diagnostics period; appends to ``parts``.
+
+    Args:
+        period: counts since the last status (``bad_messages``, ``worker_errors``).
+        level: the level so far.  warn, error: DiagnosticStatus.WARN / ERROR (bytes values
+            are passed in so this module needs no rclpy).
+        failing: what the worker does, e.g. "registrations" or "training steps".
+
+    Returns:
+        the raised level (never lowered).
+    """
+    if period["bad_messages"]:
+        level = max(level, warn)
+        parts.append(f"{period['bad_messages']} bad messages skipped")
+    if period["worker_errors"]:
+        level = max(level, error)
+        parts.append(f"{period['worker_errors']} {failing} raised errors")
+    return level
