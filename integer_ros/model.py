@@ -27,6 +27,22 @@ from .sparse import (SparseBatchNorm, SparseConv3d, SparseConvTranspose3d, Spars
                      VoxelBatch, cat_features, from_points, relu)
 
 
+def _relu_own(x: SparseTensor) -> SparseTensor:
+    """ReLU of features that nothing else holds (a fresh conv/BN output).
+
+    Without autograd it runs in place, saving an allocation and a pass per layer; the
+    values are those of :func:`~integer_ros.sparse.relu` either way.
+    """
+    return x.replace(x.feats.relu_()) if not torch.is_grad_enabled() else relu(x)
+
+
+def _add_own(a: SparseTensor, b: SparseTensor) -> SparseTensor:
+    """``a + b`` on ``a``'s voxels, in place into ``a`` (a fresh output) without autograd."""
+    if not torch.is_grad_enabled():
+        return a.replace(a.feats.add_(b.feats))
+    return a.replace(a.feats + b.feats)
+
+
 class ResBlock(nn.Module):
     """FCGF BasicBlock: conv-BN-ReLU-conv-BN, identity add, ReLU (k3, same width)."""
 
@@ -38,9 +54,9 @@ class ResBlock(nn.Module):
         self.norm2 = SparseBatchNorm(channels, momentum=bn_momentum)
 
     def forward(self, x: SparseTensor) -> SparseTensor:
-        out = relu(self.norm1(self.conv1(x)))
+        out = _relu_own(self.norm1(self.conv1(x)))
         out = self.norm2(self.conv2(out))
-        return relu(out.replace(out.feats + x.feats))
+        return _relu_own(_add_own(out, x))
 
 
 class _Stage(nn.Module):
@@ -86,7 +102,7 @@ class ResUNet(nn.Module):
         out = cat_features(self.dec4(s8, s4), s4)
         out = cat_features(self.dec3(out, s2), s2)
         out = cat_features(self.dec2(out, s1), s1)
-        out = self.final(relu(self.conv1_tr(out)))
+        out = self.final(_relu_own(self.conv1_tr(out)))
         return out.replace(F.normalize(out.feats, dim=1))
 
 

@@ -11,7 +11,9 @@ correspondences ``src[i] <-> tgt[i]`` (mostly outliers), the estimator
 6. keeps the hypothesis with most inliers and refines it on its inliers.
 
 Everything runs on the device of the inputs.  The pieces are small pure functions so the
-training code (Feature-Geometry Clustering) can reuse :func:`estimate_pose`.
+training code (Feature-Geometry Clustering) can reuse :func:`estimate_pose`: the
+``(N, N)`` matrices and consensus sets are in :mod:`integer_ros.compatibility`, the rigid
+fits in :mod:`integer_ros.pose_fit`, and every piece is importable from here too.
 """
 
 from __future__ import annotations
@@ -23,10 +25,19 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from .compatibility import (_gather, compatibility, consensus_sets, consensus_weights,
+                            hard_compatibility_, leading_eigenvector,
+                            second_order_compatibility)
 from .config import SC2PCRConfig
 from .matching import sample_indices
+from .pose_fit import count_inliers, refine_pose, residuals, weighted_kabsch
 
-# Rows of the (N, N) matrices built per step: bounded temporaries that stay in cache.
+__all__ = ["SC2PCRResult", "compatibility", "consensus_sets", "consensus_weights",
+           "count_inliers", "estimate_pose", "hard_compatibility_", "leading_eigenvector",
+           "refine_pose", "residuals", "sc2pcr", "second_order_compatibility",
+           "select_seeds", "weighted_kabsch"]
+
+# Rows of the dense NMS fallback per block: bounded temporaries.
 _BLOCK_ELEMENTS = 1 << 20
 # Below this spread (m) a point set is collinear or a single point: no unique rotation.
 _MIN_SPREAD = 1e-4
@@ -53,111 +64,6 @@ class SC2PCRResult:
     num_seeds: int
     converged: bool
     timings: dict[str, float] = field(default_factory=dict)
-
-
-def _gather(points: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """``points[index]`` for an ``(S, k)`` index: ``(S, k, 3)``.
-
-    ``index_select`` on the flat index: advanced indexing with a 2-D index takes a slow
-    path on the CPU (about 100x slower for 1600 x 30 rows).
-    """
-    return points.index_select(0, index.reshape(-1)).view(*index.shape, points.shape[-1])
-
-
-def _augmented(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(N, 5)`` factors whose product is the squared distance matrix.
-
-    ``|p_i - p_j|^2 = [p_i, |p_i|^2, 1] . [-2 p_j, 1, |p_j|^2]``: one thin matmul per
-    block instead of ``torch.cdist`` and its extra passes.
-    """
-    sq = (points * points).sum(dim=1, keepdim=True)  # (N, 1)
-    ones = torch.ones_like(sq)
-    return torch.cat([points, sq, ones], dim=1), torch.cat([-2.0 * points, ones, sq], dim=1)
-
-
-def compatibility(src: torch.Tensor, tgt: torch.Tensor, d_thr: float,
-                  out: torch.Tensor | None = None) -> torch.Tensor:
-    """Soft spatial compatibility ``clamp(1 - d^2 / d_thr^2, 0)``,
-    ``d_ij = | |x_i - x_j| - |y_i - y_j| |``.
-
-    Built in row blocks, in place, so no (N, N) temporary besides the output exists.
-
-    Args:
-        src: ``(N, 3)`` source points of the correspondences (float32, centred: the
-            distances come from a matmul expansion that loses precision far out).
-        tgt: ``(N, 3)`` target points.
-        d_thr: compatibility threshold (m).
-        out: optional ``(N, N) float32`` buffer to write into.
-
-    Returns:
-        ``(N, N) float32`` soft compatibility; it is > 0 exactly where ``d < d_thr``.
-    """
-    n = len(src)
-    soft = torch.empty(n, n, dtype=torch.float32, device=src.device) if out is None else out
-    src_l, src_r = _augmented(src)  # (N, 5) x2
-    tgt_l, tgt_r = _augmented(tgt)
-    rows = max(1, _BLOCK_ELEMENTS // max(1, n))
-    for r0 in range(0, n, rows):
-        r1 = min(n, r0 + rows)
-        # clamp_min: rounding makes tiny squares negative; 1e-30 also avoids sqrt(0),
-        # which takes a slow path on the CPU.
-        ds = (src_l[r0:r1] @ src_r.T).clamp_(min=1e-30).sqrt_()  # (b, N)
-        dt = (tgt_l[r0:r1] @ tgt_r.T).clamp_(min=1e-30).sqrt_()
-        d = ds.sub_(dt)
-        block = soft[r0:r1]
-        torch.addcmul(torch.ones((), device=src.device), d, d,
-                      value=-1.0 / (d_thr * d_thr), out=block)
-        block.clamp_(min=0.0)
-    return soft
-
-
-def hard_compatibility_(soft: torch.Tensor, dtype: torch.dtype = torch.float32,
-                        out: torch.Tensor | None = None) -> torch.Tensor:
-    """Hard compatibility ``d < d_thr`` as 0/1 from the soft matrix, overwriting it.
-
-    ``soft`` is in [0, 1] and > 0 exactly where ``d < d_thr``, so ``ceil`` is the hard
-    matrix: computed in place, it saves a pass and, for float32, the memory of a copy.
-
-    Args:
-        soft: ``(N, N) float32`` from :func:`compatibility`; destroyed.
-        dtype: dtype of the result (the matmul dtype of the SC2 step).
-        out: optional ``(N, N)`` buffer of ``dtype`` to write into.
-
-    Returns:
-        ``(N, N)`` 0/1 matrix; ``soft`` itself when ``dtype`` is float32.
-    """
-    if dtype == soft.dtype:
-        return soft.ceil_()
-    hard = torch.empty(soft.shape, dtype=dtype, device=soft.device) if out is None else out
-    rows = max(1, _BLOCK_ELEMENTS // max(1, soft.shape[1]))
-    for r0 in range(0, len(soft), rows):
-        hard[r0:r0 + rows] = soft[r0:r0 + rows].ceil_()
-    return hard
-
-
-def leading_eigenvector(M: torch.Tensor, iters: int = 20, tol: float = 0.0) -> torch.Tensor:
-    """Leading eigenvector of (batched) non-negative symmetric matrices by power iteration.
-
-    Args:
-        M: ``(..., N, N)`` matrices.
-        iters: at most this many multiplications.
-        tol: stop early once no entry of the unit vector moves by more than
-            ``tol * max|v|`` (0: always run ``iters`` steps).
-
-    Returns:
-        ``(..., N)`` unit-norm vectors (non-negative for non-negative M).
-    """
-    v = torch.ones(*M.shape[:-1], 1, dtype=M.dtype, device=M.device)  # (..., N, 1)
-    v = v / (M.shape[-1] ** 0.5)
-    for _ in range(iters):
-        nxt = M @ v
-        nxt = nxt / (torch.linalg.vector_norm(nxt, dim=-2, keepdim=True) + 1e-6)
-        # The check costs one reduction: cheap next to a pass over M.
-        done = tol > 0 and bool((nxt - v).abs().max() <= tol * nxt.abs().max())
-        v = nxt
-        if done:
-            break
-    return v[..., 0]
 
 
 def _near_pairs(points: torch.Tensor, radius: float, max_candidates: int) -> torch.Tensor | None:
@@ -238,183 +144,20 @@ def select_seeds(points: torch.Tensor, scores: torch.Tensor, radius: float,
     return cand[order[:max_num]]
 
 
-def second_order_compatibility(hard: torch.Tensor, seeds: torch.Tensor) -> torch.Tensor:
-    """SC2 rows of the seeds, ``(C @ C)[seeds] * C[seeds]``, without forming ``C @ C``.
-
-    Args:
-        hard: ``(N, N)`` 0/1 compatibility (any float dtype).
-        seeds: ``(S,)`` row indices.
-
-    Returns:
-        ``(S, N)`` number of correspondences compatible with both the seed and each
-        column, zero where the column is incompatible with the seed (dtype of ``hard``).
-    """
-    rows = hard.index_select(0, seeds)  # (S, N)
-    return (rows @ hard).mul_(rows)
-
-
-def consensus_sets(src: torch.Tensor, tgt: torch.Tensor, seeds: torch.Tensor,
-                   sc2_rows: torch.Tensor, k1: int, k2: int, d_thr: float) -> torch.Tensor:
-    """Two-stage consensus sampling around every seed.
-
-    Stage 1 keeps the ``k1`` correspondences of highest SC2 with the seed; stage 2 keeps
-    the ``k2`` of those that share most compatible neighbours with the seed inside the
-    stage-1 set.
-
-    Args:
-        src, tgt: ``(N, 3)`` correspondences.
-        seeds: ``(S,)`` seed indices.
-        sc2_rows: ``(S, N)`` from :func:`second_order_compatibility`.
-        k1, k2: set sizes (clipped to N).
-        d_thr: compatibility threshold (m).
-
-    Returns:
-        ``(S, k2) int64`` correspondence indices per seed.
-    """
-    k1 = min(k1, src.shape[0])
-    k2 = min(k2, k1)
-    first = torch.topk(sc2_rows, k1, dim=1).indices  # (S, k1)
-    ps, pt = _gather(src, first), _gather(tgt, first)  # (S, k1, 3)
-    local = (torch.cdist(ps, ps) - torch.cdist(pt, pt)).abs_() < d_thr  # (S, k1, k1)
-    seed_src, seed_tgt = src.index_select(0, seeds), tgt.index_select(0, seeds)  # (S, 3)
-    to_seed = ((ps - seed_src[:, None]).norm(dim=-1)
-               - (pt - seed_tgt[:, None]).norm(dim=-1)).abs_() < d_thr  # (S, k1)
-    to_seed = to_seed.float()
-    shared = (to_seed[:, None, :] @ local.float())[:, 0] * to_seed  # (S, k1)
-    second = torch.topk(shared, k2, dim=1).indices  # (S, k2)
-    return first.gather(1, second)
-
-
-def consensus_weights(src_sets: torch.Tensor, tgt_sets: torch.Tensor, d_thr: float,
-                      iters: int = 20, tol: float = 0.0) -> torch.Tensor:
-    """Weights of each consensus set from the leading eigenvector of its soft matrix.
-
-    Args:
-        src_sets, tgt_sets: ``(S, k, 3)`` points of the sets.
-        d_thr: compatibility threshold (m).
-        iters, tol: power iteration settings (:func:`leading_eigenvector`).
-
-    Returns:
-        ``(S, k)`` non-negative weights summing to 1 per set (uniform where the set has
-        no compatible pair at all).
-    """
-    cross = (torch.cdist(src_sets, src_sets) - torch.cdist(tgt_sets, tgt_sets)).abs_()
-    soft = (1.0 - cross.square_() / (d_thr * d_thr)).clamp_(min=0.0)  # (S, k, k)
-    soft.diagonal(dim1=-2, dim2=-1).zero_()  # self-compatibility says nothing
-    w = leading_eigenvector(soft, iters, tol)  # (S, k)
-    total = w.sum(dim=1, keepdim=True)  # (S, 1)
-    uniform = torch.full_like(w, 1.0 / w.shape[1])
-    return torch.where(total > 1e-6, w / total.clamp(min=1e-6), uniform)
-
-
-def weighted_kabsch(src: torch.Tensor, tgt: torch.Tensor,
-                    weights: torch.Tensor | None = None) -> torch.Tensor:
-    """Least-squares rigid transforms ``tgt ~ R src + t`` for a batch of point sets.
-
-    Args:
-        src, tgt: ``(B, K, 3)`` or ``(K, 3)`` matched points.
-        weights: ``(B, K)`` / ``(K,)`` non-negative weights; uniform when None.
-
-    Returns:
-        ``(B, 4, 4)`` (or ``(4, 4)``) float64 ``T_target_source``; proper rotations
-        (det +1) thanks to the reflection fix.
-    """
-    single = src.ndim == 2
-    a = src.to(torch.float64).reshape(-1, src.shape[-2], 3)  # (B, K, 3)
-    b = tgt.to(torch.float64).reshape(-1, tgt.shape[-2], 3)
-    if weights is None:
-        w = torch.ones(a.shape[:2], dtype=torch.float64, device=a.device)
-    else:
-        w = weights.to(torch.float64).reshape(a.shape[:2])  # (B, K)
-    w = w / w.sum(dim=1, keepdim=True).clamp(min=1e-12)
-    ca = (w[..., None] * a).sum(dim=1)  # (B, 3)
-    cb = (w[..., None] * b).sum(dim=1)
-    H = (a - ca[:, None]).transpose(1, 2) @ (w[..., None] * (b - cb[:, None]))  # (B, 3, 3)
-    U, _, Vh = torch.linalg.svd(H)
-    V = Vh.transpose(1, 2)
-    fix = torch.ones(len(H), 3, dtype=torch.float64, device=a.device)  # (B, 3)
-    fix[:, 2] = torch.sign(torch.linalg.det(V @ U.transpose(1, 2)))
-    fix[fix == 0] = 1.0
-    R = (V * fix[:, None, :]) @ U.transpose(1, 2)  # (B, 3, 3)
-    T = torch.eye(4, dtype=torch.float64, device=a.device).repeat(len(H), 1, 1)
-    T[:, :3, :3] = R
-    T[:, :3, 3] = cb - (R @ ca[..., None])[..., 0]
-    return T[0] if single else T
-
-
-def residuals(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
-    """``(N,)`` distances ``|R src + t - tgt|`` under one ``(4, 4)`` transform."""
-    T = T.to(src.dtype)
-    return torch.linalg.vector_norm(src @ T[:3, :3].T + T[:3, 3] - tgt, dim=1)
-
-
-def count_inliers(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor,
-                  threshold: float) -> torch.Tensor:
-    """Inliers of many hypotheses at once, ``(B,) int64`` residuals below ``threshold``.
-
-    ``|R a + t - b|^2`` is expanded into one ``(B, 15) @ (15, N)`` matmul, so no
-    ``(B, N, 3)`` tensor is built.  Centre the points first: the expansion loses float32
-    precision far from the origin.
-    """
-    T = T.to(src.dtype)
-    R, t = T[:, :3, :3], T[:, :3, 3]  # (B, 3, 3), (B, 3)
-    a, b = src, tgt  # (N, 3)
-    feats = torch.cat([(b[:, :, None] * a[:, None, :]).reshape(-1, 9), a, b], dim=1)  # (N, 15)
-    coef = torch.cat([-2.0 * R.reshape(-1, 9), 2.0 * (R.transpose(1, 2) @ t[..., None])[..., 0],
-                      -2.0 * t], dim=1)  # (B, 15)
-    base = (a * a).sum(dim=1) + (b * b).sum(dim=1)  # (N,)
-    t_sq = (t * t).sum(dim=1, keepdim=True)  # (B, 1)
-    thr_sq = threshold * threshold
-    rows = max(1, _BLOCK_ELEMENTS // max(1, len(a)))
-    counts = []
-    for r0 in range(0, len(T), rows):
-        sq = torch.addmm(base, coef[r0:r0 + rows], feats.T).add_(t_sq[r0:r0 + rows])  # (b, N)
-        counts.append((sq < thr_sq).sum(dim=1))
-    return torch.cat(counts)
-
-
-def refine_pose(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor, threshold: float,
-                iters: int) -> torch.Tensor:
-    """Iteratively re-fit ``T`` on its inliers with weights ``1 / (1 + (r / thr)^2)``.
-
-    Stops when the inlier count under ``threshold`` holds (or falls below 3).
-
-    Args:
-        T: ``(4, 4)`` initial transform.
-        src, tgt: ``(N, 3)`` correspondences.
-        threshold: inlier radius of the refinement (m).
-        iters: at most this many re-fits.
-
-    Returns:
-        ``(4, 4) float64`` refined transform.
-    """
-    T = T.to(torch.float64)
-    previous = -1
-    for _ in range(iters):
-        r = residuals(T, src, tgt)  # (N,)
-        inl = r < threshold
-        count = int(inl.sum())
-        if count == previous or count < 3:
-            break
-        previous = count
-        w = 1.0 / (1.0 + (r[inl] / threshold) ** 2)
-        T = weighted_kabsch(src[inl], tgt[inl], w)
-    return T
-
-
 # --------------------------------------------------------------------------- estimator
 
 def _hard_dtype(device: torch.device) -> torch.dtype:
     """Dtype of the 0/1 matrix in the SC2 matmul.
 
-    0/1 entries are exact in bfloat16 and CPUs with AMX multiply bfloat16 about 8x faster
-    than float32; the product is rounded to bfloat16, exact up to 256 shared neighbours
-    and within 0.4 % above, which only reorders near-ties in the top-k1 choice.
+    CPUs with AMX multiply int8 (and bfloat16) many times faster than float32; there the
+    int8 counts are rounded to bfloat16 (:func:`second_order_compatibility`), exact up
+    to 256 shared neighbours and within 0.4 % above, which only reorders near-ties in
+    the top-k1 choice.  Elsewhere float32 (exact counts).
     """
     if device.type == "cpu":
         amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
         if amx is not None and amx():
-            return torch.bfloat16
+            return torch.int8
     return torch.float32
 
 
@@ -477,14 +220,17 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     """Best refined transform of centred float32 correspondences and the seed count."""
     n = len(src)
     device, hard_dtype = src.device, _hard_dtype(src.device)
-    soft = compatibility(src, tgt, cfg.d_thr,
+    # a separate 0/1 matrix is written with the soft one; a float32 one is the soft
+    # matrix itself, rounded up in place once the eigenvector is known
+    hard = None if hard_dtype == torch.float32 else _workspace.matrix(
+        "hard", n, hard_dtype, device)
+    soft = compatibility(src, tgt, cfg.d_thr, hard=hard,
                          out=_workspace.matrix("soft", n, torch.float32, device))  # (N, N)
     clock.lap("compatibility")
     scores = leading_eigenvector(soft, cfg.power_iters, cfg.power_tol)  # (N,)
     clock.lap("eigenvector")
-    hard_out = None if hard_dtype == torch.float32 else _workspace.matrix(
-        "hard", n, hard_dtype, device)
-    hard = hard_compatibility_(soft, hard_dtype, out=hard_out)  # (N, N); soft is spent
+    if hard is None:
+        hard = hard_compatibility_(soft)  # (N, N); soft is spent
     del soft
     clock.lap("hard")
     seeds = select_seeds(src, scores, cfg.nms_radius, max(1, int(n * cfg.seed_ratio)))  # (S,)

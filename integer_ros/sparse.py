@@ -182,7 +182,11 @@ class SparseConv3d(nn.Module):
                                         identity_tap=k**3 // 2))
         else:
             out = x.replace(gather_matmul(x.feats, self.weight, neighbour_table(x, k)))
-        return out if self.bias is None else out.replace(out.feats + self.bias)
+        if self.bias is None:
+            return out
+        # the conv output is fresh: without autograd the bias goes in place
+        return out.replace(out.feats.add_(self.bias) if not torch.is_grad_enabled()
+                           else out.feats + self.bias)
 
     def extra_repr(self) -> str:
         k, c_in, c_out = self.weight.shape

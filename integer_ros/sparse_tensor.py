@@ -49,6 +49,10 @@ class KernelCache:
             self._maps[key] = build()
         return self._maps[key]
 
+    def peek(self, key: tuple) -> object | None:
+        """The entry for ``key`` if it was built, else None (builds nothing)."""
+        return self._maps.get(key)
+
     def keys(self) -> list[tuple]:
         """Keys present, for diagnostics and tests."""
         return list(self._maps)
@@ -118,12 +122,21 @@ class CoordIndex:
         pos = torch.searchsorted(self.keys, keys).clamp_(max=len(self.keys) - 1)
         return torch.where(self.keys[pos] == keys, self.order[pos], -1)
 
-    def find_cube(self, base: torch.Tensor, radius: int, half: bool = False) -> torch.Tensor:
-        """Rows at the offsets ``[-r, r]^3`` around keys ``base`` ``(M,)``, -1 where empty.
+    def cube_hits(self, base: torch.Tensor, radius: int, half: bool = False
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Every occupied offset of ``[-r, r]^3`` around keys ``base`` ``(M,)``.
 
-        Columns are in :func:`kernel_offsets` order; ``half`` keeps only the first
-        ``k**3 // 2``.  Neighbours along z have consecutive keys, so one search per
-        ``(dx, dy)`` column finds all ``k`` of them (5x fewer searches for k5).
+        Neighbours along z have consecutive keys, so each ``(dx, dy)`` column is one key
+        range ``[start, start + k)``: two searches per column give its first and last
+        hit, and only the hits (about a third of the cube on LiDAR scans) are
+        enumerated, never the empty slots.  ``half`` keeps the offsets before the centre
+        (the first ``k**3 // 2`` of :func:`kernel_offsets`): the centre column is cut to
+        ``[start, start + r)``.
+
+        Returns:
+            rows ``(H,)`` into ``base``, taps ``(H,)`` in :func:`kernel_offsets` order and
+            found ``(H,)`` rows of this index, all int64, ordered by (column, row, tap);
+            each ``(row, tap)`` occurs at most once.
         """
         k = 2 * radius + 1
         dev = base.device
@@ -131,21 +144,38 @@ class CoordIndex:
         cols = torch.cartesian_prod(span, span)  # (k*k, 2), x slowest
         if half:
             cols = cols[: k * k // 2 + 1]  # up to and with the centre column
-        if self._empty:
-            out = torch.full((len(base), len(cols) * k), -1, dtype=torch.int64, device=dev)
-        else:
-            start = base[:, None] + (cols * self._strides[1:3]).sum(-1) - radius  # (M, C)
-            pos = torch.searchsorted(self.keys, start)  # first key >= start
-            at = pos[..., None] + torch.arange(k, device=dev)  # (M, C, k), < len + k
-            # k sentinel keys past the end spare the bounds checks of `at`
-            keys = torch.cat([self.keys, self.keys.new_full((k,), torch.iinfo(torch.int64).max)])
-            dz = keys[at] - start[..., None]  # >= 0 since keys are sorted
-            order = torch.cat([self.order, self.order.new_full((k,), -1)])
-            out = torch.full((*start.shape, k + 1), -1, dtype=torch.int64, device=dev)
-            # each key is one z slot; misses go to the spare slot k, dropped below
-            out.scatter_(2, torch.where((dz >= 0) & (dz < k), dz, k), order[at])
-            out = out[..., :k].reshape(len(base), -1)
-        return out[:, : k**3 // 2] if half else out
+        ncol, m = len(cols), len(base)
+        if self._empty or m == 0:
+            none = torch.zeros(0, dtype=torch.int64, device=dev)
+            return none, none.clone(), none.clone()
+        width = torch.full((ncol, 1), k, dtype=torch.int64, device=dev)
+        if half:
+            width[-1] = radius  # the centre column stops below the centre
+        # column-major (C, M): each column's queries are as sorted as base
+        start = ((cols * self._strides[1:3]).sum(-1) - radius)[:, None] + base[None, :]
+        lo = _search(self.keys, start)  # first key >= start
+        count = (_search(self.keys, start + width) - lo).view(-1)  # (C*M,)
+        h = int(count.sum())
+        before = torch.cumsum(count, 0) - count  # hits of the earlier (column, row)s
+        at = torch.arange(h, device=dev) + torch.repeat_interleave(
+            lo.view(-1) - before, count, output_size=h)  # (H,) positions in self.keys
+        # tap = column * k + dz, and dz = key - start
+        tap0 = (torch.arange(ncol, device=dev) * k)[:, None] - start  # (C, M)
+        taps = torch.repeat_interleave(tap0.view(-1), count, output_size=h) + self.keys[at]
+        rows = torch.repeat_interleave(torch.arange(m, device=dev).repeat(ncol), count,
+                                       output_size=h)
+        return rows, taps, self.order[at]
+
+    def find_cube(self, base: torch.Tensor, radius: int, half: bool = False) -> torch.Tensor:
+        """Rows at the offsets ``[-r, r]^3`` around keys ``base`` ``(M,)``, -1 where empty.
+
+        Columns are in :func:`kernel_offsets` order; ``half`` keeps only the first
+        ``k**3 // 2`` (see :meth:`cube_hits`).
+        """
+        k = 2 * radius + 1
+        width = k**3 // 2 if half else k**3
+        rows, taps, found = self.cube_hits(base, radius, half)
+        return hits_table(rows, taps, found, len(base), width, -1)
 
     def find(self, coords: torch.Tensor) -> torch.Tensor:
         """Row of each ``(..., 4)`` coordinate (anywhere), or -1."""
@@ -155,11 +185,30 @@ class CoordIndex:
         return torch.where(inside, rows, -1)
 
 
+def _search(keys: torch.Tensor, queries: torch.Tensor) -> torch.Tensor:
+    """``torch.searchsorted(keys, queries)`` (left side), rows of ``queries`` sorted.
+
+    On the CPU numpy's binary search starts from the previous answer when the queries
+    rise, about 30 % faster on these sorted rows than torch's.
+    """
+    if keys.device.type != "cpu":
+        return torch.searchsorted(keys, queries)
+    return torch.from_numpy(np.searchsorted(keys.numpy(), queries.numpy()))
+
+
 def kernel_offsets(kernel_size: int, device: torch.device | str = "cpu") -> torch.Tensor:
     """``(k**3, 3)`` int64 offsets ``-(k//2)..k//2``, x slowest (dense weight order)."""
     r = kernel_size // 2
     rng = range(-r, r + 1)
     return torch.tensor(list(product(rng, rng, rng)), dtype=torch.int64, device=device)
+
+
+def hits_table(rows: torch.Tensor, taps: torch.Tensor, found: torch.Tensor, m: int,
+               width: int, fill: int) -> torch.Tensor:
+    """``(m, width)`` int64 table with ``found`` at ``(rows, taps)`` and ``fill`` elsewhere."""
+    table = torch.full((m * width,), fill, dtype=torch.int64, device=rows.device)
+    table[rows * width + taps] = found  # 1-D index: the fast path of index_put
+    return table.view(m, width)
 
 
 def _check_kernel(kernel_size: int) -> None:

@@ -110,3 +110,13 @@ def test_two_models_share_the_kernel_maps_of_one_batch():
     assert batch.tensor.cache.keys() == built
     _, alone = extract_features(student, clouds[0], VOXEL)
     torch.testing.assert_close(feats, alone)
+
+
+def test_inference_runs_in_place_with_the_same_features(cloud):
+    """Without autograd ReLU, residual add and bias go in place: bit-identical features."""
+    model = ResUNet(SMALL).eval()
+    batch = from_points([cloud[:5000]], VOXEL)
+    with torch.no_grad():
+        fast = model(batch.tensor).feats
+    slow = model(batch.tensor).feats  # autograd on: out-of-place ops
+    assert slow.requires_grad and torch.equal(fast, slow.detach())

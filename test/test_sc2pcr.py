@@ -263,3 +263,26 @@ def test_refine_pose_improves_a_rough_start():
     T = refine_pose(rough, a, b, threshold=1.2, iters=20)
     rre, rte = transform_errors(T.numpy(), T_gt)
     assert rte < 0.02 and rre < 0.1
+
+
+def test_int8_second_order_is_the_bfloat16_matmul_bit_for_bit():
+    """The AMX path multiplies int8; rounded once to bfloat16 it is the old bf16 product."""
+    rng = np.random.default_rng(5)
+    C = torch.from_numpy((rng.uniform(size=(700, 700)) < 0.6).astype(np.float32))
+    C = torch.maximum(C, C.T)  # counts up to ~500: bfloat16 rounds them
+    seeds = torch.tensor([0, 5, 99, 350, 699])
+    want = second_order_compatibility(C.bfloat16(), seeds)
+    got = second_order_compatibility(C.to(torch.int8), seeds)
+    assert got.dtype == torch.bfloat16 and torch.equal(got, want)
+    assert (want.float() != second_order_compatibility(C, seeds)).any()  # rounding happened
+
+
+@pytest.mark.parametrize("dtype", [torch.int8, torch.bfloat16, torch.float32])
+def test_compatibility_writes_the_hard_matrix_in_the_same_pass(dtype):
+    rng = np.random.default_rng(6)
+    src = torch.from_numpy(rng.uniform(-5, 5, (300, 3)).astype(np.float32))
+    tgt = src + torch.from_numpy(rng.normal(0, 0.3, (300, 3)).astype(np.float32))
+    hard = torch.empty(300, 300, dtype=dtype)
+    soft = compatibility(src, tgt, 0.6, hard=hard)
+    assert torch.equal(soft, compatibility(src, tgt, 0.6))
+    assert torch.equal(hard.float(), hard_compatibility_(soft.clone()))

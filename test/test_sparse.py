@@ -195,3 +195,58 @@ def test_from_points_rejects_bad_clouds():
         from_points([np.array([[0.0, np.nan, 1.0]], np.float32)], 0.3)
     with pytest.raises(CloudFormatError, match="shape"):
         from_points([np.zeros((4, 2), np.float32)], 0.3)
+
+
+def per_tap_reference(index: CoordIndex, base: torch.Tensor, offsets: torch.Tensor,
+                      taps) -> list:
+    """``(tap, found, rows)`` of every non-empty tap, rows ascending: one lookup per tap."""
+    pairs = []
+    for t in taps:
+        query = base.clone()
+        query[:, 1:] += offsets[t]
+        found = index.find(query)
+        rows = (found >= 0).nonzero()[:, 0]
+        if len(rows):
+            pairs.append((t, found[rows], rows))
+    return pairs
+
+
+def assert_same_pairs(got, want):
+    assert [t for t, _, _ in got] == [t for t, _, _ in want]
+    for (_, i, o), (_, i_ref, o_ref) in zip(got, want):
+        assert torch.equal(i, i_ref) and torch.equal(o, o_ref)
+
+
+@pytest.mark.parametrize("shuffle", [False, True])
+def test_pairs_are_the_per_tap_lookup_in_order(shuffle):
+    """Same pairs in the same order as one dense lookup per tap: the convs sum as before."""
+    from integer_ros.sparse_maps import (downsample_map, downsample_pairs, stride1_pairs,
+                                         upsample_pairs)
+
+    coords = random_coords(8, -5, side=10, batch=2, occupancy=0.35)
+    if shuffle:
+        coords = coords[torch.randperm(len(coords), generator=torch.Generator().manual_seed(0))]
+    x = SparseTensor(torch.zeros(len(coords), 1), coords)
+    index = CoordIndex(coords)
+    for k in (5, 3):  # k3 is read off the cached k5 hits
+        half = k**3 // 2
+        first = per_tap_reference(index, coords, kernel_offsets(k), range(half))
+        want = first + [(2 * half - t, o, i) for t, i, o in first]
+        assert_same_pairs(stride1_pairs(x, k), want)
+    alone = SparseTensor(x.feats, coords)  # k3 searched directly: same pairs
+    assert_same_pairs(stride1_pairs(alone, 3), stride1_pairs(x, 3))
+
+    coarse_coords, _ = downsample_map(x, 3)
+    anchor = coarse_coords.clone()
+    anchor[:, 1:] *= 2
+    assert_same_pairs(downsample_pairs(x, 3),
+                      per_tap_reference(index, anchor, kernel_offsets(3), range(27)))
+
+    coarse = SparseTensor(torch.zeros(len(coarse_coords), 1), coarse_coords, 1, x.cache)
+    turned = upsample_pairs(coarse, x)  # the stride-2 pairs of x, turned around
+    fresh = SparseTensor(x.feats, coords)  # no stride-2 maps cached: lookups instead
+    looked_up = upsample_pairs(SparseTensor(coarse.feats, coarse_coords.clone(), 1,
+                                            fresh.cache), fresh)
+    assert_same_pairs(turned, looked_up)
+    assert sum(len(o) for _, _, o in turned) == sum(len(o) for _, _, o in
+                                                    downsample_pairs(x, 3))
