@@ -279,7 +279,7 @@ def add_verbs(sub) -> None:
     p = sub.add_parser("soak", help="thousands of scans through a node: RSS, threads, fds",
                        description="Publish N scans (a bag, looped) into the register or adapt "
                                    "node and judge its resident memory, threads and open fds "
-                                   "after a warm-up (PASS: RSS growth < --max-growth %%, no "
+                                   "after a warm-up (PASS: RSS growth < --max-growth percent, no "
                                    "thread or fd growth).")
     add_arguments(p)
     p.set_defaults(func=run_soak)
