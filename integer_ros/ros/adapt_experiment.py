@@ -3,6 +3,7 @@
 What issue 6 asks a user to see, in one command::
 
     score START on held-out pairs of --test-bag                      (before)
+        (a bag without /gt/pose: agreement with chained ICP, integer_ros.icp_agreement)
     adapt node (child) <- play --adapt-bag --loop  (/points only, no poses)
     register node (child, optional) follows the adapt node's announcements (hot swap)
     ... for --minutes of wall time ...
@@ -110,7 +111,7 @@ def _wait_first_checkpoint(adapt, ckpt_dir: Path, timeout: float) -> None:
         time.sleep(0.5)
 
 
-def plot_curve(path: Path, points: list[tuple[float, float]], label: str) -> Path:
+def plot_curve(path: Path, points: list[tuple[float, float]], metric: str, label: str) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,7 +120,7 @@ def plot_curve(path: Path, points: list[tuple[float, float]], label: str) -> Pat
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot([p[0] for p in points], [p[1] for p in points], "o-")
     ax.set_xlabel("adaptation wall time (min)")
-    ax.set_ylabel("mRR on held-out pairs (%)")
+    ax.set_ylabel(metric)
     ax.set_title(label)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -128,37 +129,90 @@ def plot_curve(path: Path, points: list[tuple[float, float]], label: str) -> Pat
     return path
 
 
+def _has_poses(bag: Path) -> bool:
+    from ..bag import read_gt_poses
+    from ..errors import BagError
+
+    try:
+        return len(read_gt_poses(bag)[0]) > 0
+    except BagError:
+        return False
+
+
+def score_by_icp(checkpoints: dict[str, Path], bag: Path, max_gap: int,
+                 overrides: list[str]) -> dict[str, dict]:
+    """No ground truth: each checkpoint's agreement with the chained ICP reference."""
+    from ..bag import iter_scans
+    from ..config import RegistratorConfig, load_config
+    from ..icp_agreement import agreement, icp_chain
+    from ..registrator import Registrator
+
+    clouds = [c.points for c in iter_scans(bag, topic="/points")]
+    ref = icp_chain(clouds, max_gap)
+    out = {}
+    for name, path in checkpoints.items():
+        cfg = load_config(RegistratorConfig, None, [f"model.checkpoint={path}",
+                                                    "registration.method=learned", *overrides])
+        out[name] = agreement(Registrator(cfg), clouds, ref)
+        print(f"scored {name}: {out[name]['agree_pct']:.1f} % within ICP's pose", flush=True)
+    return out
+
+
+def _pseudo_labels(path: Path) -> dict:
+    """The guard's interval statistics a checkpoint carries (teacher inliers, labelled)."""
+    from ..checkpoint import load_checkpoint
+
+    guard = (load_checkpoint(path).get("extra") or {}).get("guard") or {}
+    return {k: guard.get(k) for k in ("teacher_inliers", "labelled", "loss", "steps")}
+
+
 def run_adapt_experiment(args: argparse.Namespace) -> int:
     from ..evaluate_cli import score_checkpoints
     from ..evaluation import format_table
+    from ..icp_agreement import format_agreement
     from ..results import make_results_dir
 
     if not args.start.is_file():
         raise ConfigError(f"--start {args.start}: no such checkpoint")
+    with_gt = _has_poses(args.test_bag)
     out = make_results_dir(args.out, "adapt_experiment")
     (out / "checkpoints").mkdir()
     run = run_nodes(args, out)
     kept = _checkpoints(out / "checkpoints", args.eval_checkpoints)
     names = {"before": args.start, **{p.stem: p for p in kept}}
-    scores = score_checkpoints(names, [args.test_bag], args.max_pairs_per_bin, args.eval_set)
-    curve = [(0.0, scores["before"]["mrr"])] + [
-        ((p.stat().st_mtime - run["t0"]) / 60.0, scores[p.stem]["mrr"]) for p in kept]
     last = kept[-1].stem if kept else "before"
-    table = format_table([("before (start weights)", scores["before"]),
-                          (f"after ({last})", scores[last])])
+    rows = [("before (start weights)", "before"), (f"after ({last})", last)]
+    if with_gt:
+        scores = score_checkpoints(names, [args.test_bag], args.max_pairs_per_bin,
+                                   args.eval_set)
+        metric, key = "mRR on held-out pairs (%)", "mrr"
+        table = format_table([(label, scores[n]) for label, n in rows])
+    else:
+        scores = score_by_icp(names, args.test_bag, args.icp_max_gap, args.eval_set)
+        metric, key = "agreement with chained ICP (%)", "agree_pct"
+        table = format_agreement([(label, scores[n]) for label, n in rows])
+    labels = {p.stem: _pseudo_labels(p) for p in kept}
+    curve = [(0.0, scores["before"][key])] + [
+        ((p.stat().st_mtime - run["t0"]) / 60.0, scores[p.stem][key]) for p in kept]
     print(table)
     steps = int(last.split("-")[-1]) if kept else 0
     summary = (f"adaptation: {run['wall_s'] / 60:.1f} min wall, {steps} steps, "
                f"{len(kept)} checkpoints scored, register hot swaps: {run['register_swaps']}, "
-               f"mRR {scores['before']['mrr']:.1f} -> {scores[last]['mrr']:.1f}")
+               f"{metric} {scores['before'][key]:.1f} -> {scores[last][key]:.1f}")
+    if kept:
+        first, final = labels[kept[0].stem], labels[last]
+        summary += (f"; pseudo-labels (teacher inliers, labelled share) "
+                    f"{first['teacher_inliers']:.0f}, {first['labelled']:.2f} in the first "
+                    f"interval -> {final['teacher_inliers']:.0f}, {final['labelled']:.2f} in "
+                    "the last")
     print(summary)
     (out / "table.txt").write_text(table + "\n" + summary + "\n")
-    plot_curve(out / "curve.png", curve, f"{args.test_bag.name}: adaptation from "
-                                          f"{args.start.parent.name}/{args.start.stem}")
+    plot_curve(out / "curve.png", curve, metric, f"{args.test_bag.name}: adaptation from "
+                                                 f"{args.start.parent.name}/{args.start.stem}")
     (out / "experiment.json").write_text(json.dumps(
         {"run": run, "start": str(args.start), "adapt_bag": str(args.adapt_bag),
-         "test_bag": str(args.test_bag), "curve_min_mrr": curve, "scores": scores},
-        indent=2, default=float))
+         "test_bag": str(args.test_bag), "metric": metric, "curve_min": curve,
+         "scores": scores, "pseudo_labels": labels}, indent=2, default=float))
     print(f"results: {out}")
     return 0
 
@@ -182,6 +236,9 @@ def add_verbs(sub) -> None:
                    help="registrator override for scoring")
     p.add_argument("--eval-checkpoints", type=int, default=6, help="points of the curve")
     p.add_argument("--max-pairs-per-bin", type=int, default=10)
+    p.add_argument("--icp-max-gap", type=int, default=10,
+                   help="test bag without poses: pairs up to this many frames apart, scored "
+                        "against chained ICP")
     p.add_argument("--ready-timeout", type=float, default=300.0, help="s for the adapt node")
     p.add_argument("--out", default="results")
     p.set_defaults(func=run_adapt_experiment)

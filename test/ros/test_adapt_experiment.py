@@ -29,8 +29,10 @@ def test_experiment_adapts_swaps_and_scores(sim_bag, start_weights, tmp_path, ca
     data = json.loads((out / "experiment.json").read_text())
     assert data["run"]["exit_codes"] == {"adapt": 0, "register": 0}
     assert data["run"]["register_swaps"] >= 1  # the running node took adapted weights
-    curve = data["curve_min_mrr"]
+    curve = data["curve_min"]
     assert len(curve) >= 2 and curve[0][0] == 0.0
     assert all(0.0 < t <= 2.0 for t, _ in curve[1:])  # minutes since the start
     assert set(data["scores"]) >= {"before"} and len(data["scores"]) == len(curve)
     assert (out / "curve.png").stat().st_size > 0 and (out / "table.txt").is_file()
+    assert data["metric"].startswith("mRR")
+    assert all(v["steps"] for v in data["pseudo_labels"].values())
