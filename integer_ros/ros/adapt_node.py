@@ -27,6 +27,7 @@ from ..adapt import AdaptNodeConfig
 from ..errors import CloudFormatError
 from .msgs import cloud_from_msg, stamp_to_ns
 from .spin import run_node
+from ..heap import trim_heap
 from .stats import period_alarms
 from .params import declare_config
 from .register_node import WEIGHTS_QOS, input_qos
@@ -123,6 +124,7 @@ class AdaptNode(Node):
             stats = self._guarded("a training step", a.train_step)
             if stats is not None and (a.interval_due() or a.done()):
                 self._guarded("the checkpoint", self._close_interval)
+            trim_heap()  # a step takes seconds; the trim ~1 ms (integer_ros/heap.py)
             self._busy = False
 
     def _guarded(self, what: str, fn):

@@ -36,11 +36,13 @@ from .msgs import (cloud_from_msg, ns_to_stamp, odometry_msg, pose_stamped_msg,
 from .pairing import DropOldestQueue, StampPairer
 from .spin import run_node
 from .params import current_value, declare_config
+from ..heap import trim_heap
 from .stats import RollingStats, period_alarms
 
 NODE_NAME = "register"
 MIN_SAMPLES = 3  # fewer sampled keypoints than this cannot be registered
 LOG_THROTTLE_S = 5.0
+TRIM_EVERY = 10  # scans between heap trims (integer_ros/heap.py): ~1 ms each
 STAGES = ("decode", "queue_wait", "describe", "register", "node_total", "stamp_age_receive",
           "stamp_age_publish")
 
@@ -194,6 +196,7 @@ class RegisterNode(Node):
 
     # ------------------------------------------------------------------ worker
     def _work(self) -> None:
+        self._handled = 0
         while not self._stop.is_set():
             item = self.queue.get(timeout=0.2)
             if item is None:
@@ -209,6 +212,9 @@ class RegisterNode(Node):
                 self._count("worker_errors")
                 self.get_logger().error(f"registration failed with {type(err).__name__}: {err}",
                                         throttle_duration_sec=LOG_THROTTLE_S)
+            self._handled += 1
+            if self._handled % TRIM_EVERY == 0:
+                trim_heap()
 
     def _stage(self, scan: Scan, name: str, ms: float) -> None:
         scan.timing_ms[name] = scan.timing_ms.get(name, 0.0) + ms

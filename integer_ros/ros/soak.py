@@ -33,6 +33,7 @@ from ..errors import IntegerRosError
 from .harness import (READY_TIMEOUT_S, NodeProcess, Recorder, RosGraph, ros_environment,
                       wait_until)
 
+SETTLE_S = 0.3  # lock-step: wait this long after an answer so the node is idle when sampled
 SAMPLE_BAG = Path(__file__).resolve().parents[2] / "bags" / "sample_hdl64"
 NS = 1_000_000_000
 WEIGHTS = "/integer_ros_soak/weights"
@@ -224,6 +225,8 @@ def publish(args: argparse.Namespace, rec, pub, pid: int, scans, lockstep: bool)
         if lockstep and i:  # sampled between two scans: the node is idle
             rec.wait_answer(run.sent[-1], args.answer_timeout)
         if i % every == 0:
+            if lockstep and i:
+                time.sleep(SETTLE_S)  # the pose is out; odometry, path and frees follow it
             sample(i)
         stamp = stamp0 + i * period
         run.sent.append(stamp)
