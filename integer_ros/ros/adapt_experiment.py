@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -76,6 +77,8 @@ def run_nodes(args: argparse.Namespace, out: Path) -> dict:
                                                       "node.qos=reliable", *args.register_set])
         register = NodeProcess(write_params_file(out / "register_params.yaml", rcfg),
                                out / "register.log", env=env)
+        if args.register_nice:  # before its threads start: they inherit the niceness
+            os.setpriority(os.PRIO_PROCESS, register.proc.pid, args.register_nice)
     _wait_first_checkpoint(adapt, out / "checkpoints", args.ready_timeout)
     play = subprocess.Popen([sys.executable, "-m", "integer_ros", "play", str(args.adapt_bag),
                              "--loop", "--rate", str(args.rate), "--topics", "/points",
@@ -232,6 +235,9 @@ def add_verbs(sub) -> None:
     p.add_argument("--no-register", dest="register", action="store_false",
                    help="no register node beside the adapt node")
     p.add_argument("--register-set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--register-nice", type=int, default=10,
+                   help="niceness of the register node: it shows the hand-over, the CPU is "
+                        "the adapt node's (0: as this process)")
     p.add_argument("--eval-set", action="append", default=[], metavar="KEY=VALUE",
                    help="registrator override for scoring")
     p.add_argument("--eval-checkpoints", type=int, default=6, help="points of the curve")
