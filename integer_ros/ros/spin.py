@@ -31,6 +31,12 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: BLE001 - see below
+        # Ctrl-C shuts the context down from the signal handler; an executor that is just
+        # building its wait set then raises RCLError ("context is not valid") instead of
+        # ExternalShutdownException (seen once in 3000 scans of `soak --node adapt`).
+        if rclpy.ok(context=executor.context):
+            raise
     finally:
         executor.shutdown()
         if node is not None:
