@@ -341,6 +341,9 @@ def run_play(args: argparse.Namespace) -> int:
             print(f"published {n} messages", file=sys.stderr)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: BLE001 - Ctrl-C that lands inside publish(): see ros/spin.py
+        if rclpy.ok(context=node.context):
+            raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
