@@ -19,6 +19,8 @@ from typing import Any, Callable, Iterator
 
 from ..errors import BagError, IntegerRosError
 
+ACK_TIMEOUT_S = 5.0  # at the end of a play: wait this long for reliable readers' acks
+
 QOS_CHOICES = ("recorded", "reliable", "sensor_data")
 RELIABLE_DEPTH = 100
 NS = 1_000_000_000
@@ -245,7 +247,17 @@ class Player:
         while True:
             self._play_once(start, stop)
             if not self.opts.loop:
+                self.wait_for_acks(ACK_TIMEOUT_S)
                 return self.published
+
+    def wait_for_acks(self, timeout_s: float) -> None:
+        """Reliable messages still in flight reach their readers before the process exits
+        (``ros2 bag play`` has ``--wait-for-all-acked`` for the same reason); best-effort
+        publishers return at once."""
+        from rclpy.duration import Duration
+
+        for pub in self.publishers.values():
+            pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
     def _play_once(self, start: int, stop: int) -> None:
         from tqdm import tqdm

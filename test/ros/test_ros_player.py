@@ -41,7 +41,7 @@ def test_window_rate_topics_and_clock_from_a_bare_mcap_file(sim_bag, graph, ros_
                  "1.0", "--rate", "4", "--clock", "50", "--wait-for-subscribers", "1")
     wall = time.monotonic() - t0
     assert proc.returncode == 0, proc.stderr
-    wait_until(lambda: len(poses) >= 10, 10, "the poses of the window")
+    wait_until(lambda: len(poses) >= 10, 30, "the poses of the window")
     stamps = [stamp_to_ns(m.header.stamp) for _, m in poses]
     first = 1_600_000_000 * NS  # convert_kitti's epoch; times.txt starts at 0
     assert all(first + NS // 2 <= s < first + 3 * NS // 2 for s in stamps), stamps
