@@ -15,7 +15,7 @@ import threading
 from collections import Counter
 from pathlib import Path
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.logging import get_logger
 from rclpy.node import Node
@@ -25,7 +25,7 @@ from std_srvs.srv import Trigger
 
 from ..adapt import AdaptNodeConfig
 from ..errors import CloudFormatError
-from .msgs import cloud_from_msg, stamp_to_ns
+from .msgs import cloud_from_msg, diagnostic_array, diagnostic_status, stamp_to_ns
 from .spin import run_node
 from ..heap import trim_heap
 from .stats import period_alarms
@@ -271,16 +271,10 @@ class AdaptNode(Node):
             "resumed_from": str(a.resumed_from or ""), "start_weights": a.start_weights,
             "paused": str(self._paused.is_set()).lower(), "worker_errors": c["worker_errors"],
         }
-        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: adaptation",
-                                  message=message, hardware_id=self.get_fully_qualified_name())
-        status.values = [KeyValue(key=k, value=str(val)) for k, val in values.items()]
-        return status
+        return diagnostic_status(self, level, "adaptation", message, values)
 
     def _publish_diagnostics(self) -> None:
-        msg = DiagnosticArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [self.diagnostics()]
-        self.pub_diag.publish(msg)
+        self.pub_diag.publish(diagnostic_array(self, [self.diagnostics()]))
 
     # ------------------------------------------------------------------ shutdown
     def destroy_node(self) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2, PointField
@@ -110,4 +111,18 @@ def pose_stamped_msg(T: np.ndarray, stamp_ns: int, frame_id: str) -> PoseStamped
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id
     msg.pose = pose_from_matrix(T)
+    return msg
+
+
+def diagnostic_status(node, level, what: str, message: str, values: dict) -> DiagnosticStatus:
+    """One node's status for /diagnostics: name "<node>: <what>", every value as a string."""
+    return DiagnosticStatus(level=level, name=f"{node.get_name()}: {what}", message=message,
+                            hardware_id=node.get_fully_qualified_name(),
+                            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+
+def diagnostic_array(node, statuses: list[DiagnosticStatus]) -> DiagnosticArray:
+    """The statuses stamped with the node's clock, ready to publish."""
+    msg = DiagnosticArray(status=statuses)
+    msg.header.stamp = node.get_clock().now().to_msg()
     return msg

@@ -31,7 +31,8 @@ from ..cloud import Cloud
 from ..config import RegisterNodeSection
 from ..errors import CloudFormatError
 from ..odometry import KeyframePolicy, OdometryTracker, TrackStep, covariance_from_inliers
-from .msgs import (cloud_from_msg, ns_to_stamp, odometry_msg, pose_stamped_msg,
+from .msgs import (cloud_from_msg, diagnostic_array, diagnostic_status, ns_to_stamp,
+                   odometry_msg, pose_stamped_msg,
                    relative_pose_msg, stamp_to_ns)
 from .pairing import DropOldestQueue, StampPairer
 from .spin import run_node
@@ -437,16 +438,10 @@ class RegisterNode(Node):
             s = self.stats.summary(name)
             values[f"{name}_ms_median"] = f"{s['median']:.2f}"
             values[f"{name}_ms_p95"] = f"{s['p95']:.2f}"
-        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: registration",
-                                  message=message, hardware_id=self.get_fully_qualified_name())
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-        return status
+        return diagnostic_status(self, level, "registration", message, values)
 
     def _publish_diagnostics(self) -> None:
-        msg = DiagnosticArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [self.diagnostics()]
-        self.pub_diag.publish(msg)
+        self.pub_diag.publish(diagnostic_array(self, [self.diagnostics()]))
 
     # ------------------------------------------------------------------ shutdown
     def destroy_node(self) -> None:
