@@ -56,13 +56,17 @@ pairs:
   gap_min: 1                # EYOC: 1 -> 30 frames over stage 2
   gap_max: 30
   batch_size: 1             # CPU; FGCM and PBSA run per batch
+  # Session-2 run ("fixed": every pair at the scheduled gap) collapsed once the gap passed
+  # ~15: tIR 0.83 -> 0.02.  "uniform" keeps training the short gaps the teacher labels well
+  # while the range grows to 30.
+  gap_sampling: uniform
 sti:
   enabled: true
   steps: 3000               # ~26 min, a fifth of the budget (the STI loss still falls at 150)
   batch_size: 1
   optim: {name: adam, lr: 0.001, final_lr_ratio: 0.1, weight_decay: 0.0001, grad_clip: 10.0}
 teacher_student:
-  steps: 1800               # ~2 h; the 30-frame gap is reached at the last step
+  steps: 1200               # ~1 h 20; the 30-frame gap is reached at the last step
   optim: {name: adam, lr: 0.0005, final_lr_ratio: 0.1, weight_decay: 0.0001, grad_clip: 10.0}
   ema_momentum: 0.99        # teacher time constant 100 steps, ~6 % of the stage
   student_init: teacher
@@ -98,8 +102,15 @@ mds:
   enabled: true
   voxel_size: 0.6
   lambda_sparse: 0.5
+motion_gate:                # not in the paper; see integer_ros/train/motion_gate.py
+  enabled: true             # far pairs' near-identity failures were what collapsed stage 2
+  probe_gap: 2
+  min_gap: 4
+  tol_abs: 2.0
+  tol_rel: 0.4
 log:
   progress: true
+  snapshot_every: 100       # students kept for picking on the validation split
   checkpoint_every: 50      # a kill loses at most ~3 min of stage 2
   plot_every: 50
   tir_threshold: 0.6

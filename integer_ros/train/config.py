@@ -56,9 +56,15 @@ class PairsConfig:
     gap_min: int = 1  # EYOC: the frame gap grows linearly from 1 ...
     gap_max: int = 30  # ... to 30 over training
     batch_size: int = 1  # not given: pairs per step; 1 fits the 2-core CPU (EYOC/FCGF: 2-8)
+    # "fixed": every pair of a step has the scheduled gap (EYOC's schedule read literally);
+    # "uniform": the gap is drawn from [gap_min, scheduled gap], so the short gaps the
+    # teacher labels well keep being trained while the range grows.
+    gap_sampling: str = "fixed"
 
     def __post_init__(self) -> None:
         _check(self.pair_stride >= 1, "pairs.pair_stride must be >= 1")
+        _check(self.gap_sampling in ("fixed", "uniform"),
+               "pairs.gap_sampling must be 'fixed' or 'uniform'")
         _check(1 <= self.gap_min <= self.gap_max, "pairs: need 1 <= gap_min <= gap_max")
         _check(self.batch_size >= 1, "pairs.batch_size must be >= 1")
 
@@ -242,6 +248,32 @@ class MDSConfig:
 
 
 @dataclass
+class MotionGateConfig:
+    """Label-free check of a far pair's pseudo-label pose against the teacher's own motion.
+
+    Not in the paper.  Far pairs that the teacher cannot register collapse onto a
+    near-identity pose (sensor-fixed structure such as ground rings agrees with it), with as
+    many SC2-PCR inliers as true poses (measured on the session-2 run: median 72 inliers on
+    wrong poses, 109 on right ones), and training on them collapsed stage 2.  The gate
+    registers a short probe pair (source, source + probe_gap) with the teacher, whose short
+    gaps are reliable, extrapolates its translation at constant speed to the pair's gap and
+    refuses the far pose (no labels, no PBSA samples) when its translation length disagrees.
+    No ground truth is read: the probe is the teacher's own estimate.
+    """
+
+    enabled: bool = False
+    probe_gap: int = 2  # frames; the teacher's tIR is ~0.85 at gaps 1-2
+    min_gap: int = 4  # pairs up to this gap are trusted as they are (no probe)
+    tol_abs: float = 2.0  # m allowed between |t| and the extrapolated length ...
+    tol_rel: float = 0.4  # ... plus this share of it (speed changes within ~3 s of driving)
+
+    def __post_init__(self) -> None:
+        _check(self.probe_gap >= 1 and self.min_gap >= self.probe_gap,
+               "motion_gate: need 1 <= probe_gap <= min_gap")
+        _check(self.tol_abs >= 0 and self.tol_rel >= 0, "motion_gate: tolerances must be >= 0")
+
+
+@dataclass
 class LogConfig:
     """Progress, logs, curves and checkpoints."""
 
@@ -249,10 +281,14 @@ class LogConfig:
     checkpoint_every: int = 100  # steps; also at the end of each stage
     plot_every: int = 100  # steps; PNG curves
     tir_threshold: float = 0.6  # m: a pseudo-label is a true inlier within this (metrics only)
+    # stage 2: keep a copy of the student every this many steps (snapshots/), so weights can
+    # be picked on validation bags after the run; 0 keeps none.
+    snapshot_every: int = 0
 
     def __post_init__(self) -> None:
         _check(self.checkpoint_every >= 1 and self.plot_every >= 1,
                "log.checkpoint_every/plot_every must be >= 1")
+        _check(self.snapshot_every >= 0, "log.snapshot_every must be >= 0")
 
 
 @dataclass
@@ -277,6 +313,7 @@ class TrainConfig:
     pbsa: PBSAConfig = field(default_factory=PBSAConfig)
     abcont: ABContConfig = field(default_factory=ABContConfig)
     mds: MDSConfig = field(default_factory=MDSConfig)
+    motion_gate: MotionGateConfig = field(default_factory=MotionGateConfig)
     log: LogConfig = field(default_factory=LogConfig)
 
 

@@ -38,6 +38,10 @@ class ScanPair:
     source: np.ndarray  # (N, 3) float32
     target: np.ndarray  # (M, 3) float32
     T_target_source: np.ndarray | None = None  # (4, 4) ground truth, never used by losses
+    gap: int = 0  # frames from source to target (0: unknown)
+    # motion gate (motion_gate.py): the scan ``probe_gap`` frames after the source, or None
+    probe: np.ndarray | None = None
+    probe_gap: int = 0
 
 
 # --------------------------------------------------------------------------- store
@@ -248,20 +252,42 @@ class PairSchedule:
         return min(frame_gap(step, self.total, c.gap_min, c.gap_max), max(self.lengths) - 1)
 
     def pairs(self, step: int) -> list[tuple[int, int, int]]:
-        """``batch_size`` pairs ``(sequence, source frame, target frame)`` for ``step``."""
-        gap = self.gap(step)
-        cand = [(s, a) for s, n in enumerate(self.lengths)
-                for a in pair_starts(n, gap, self.cfg.pair_stride)]
+        """``batch_size`` pairs ``(sequence, source frame, target frame)`` for ``step``.
+
+        ``gap_sampling: fixed``: all at the scheduled gap; ``uniform``: each pair's gap is
+        drawn from ``[gap_min, scheduled gap]`` first.
+        """
+        top = self.gap(step)
         rng = step_rng(self.seed, 2, step)
-        pick = rng.choice(len(cand), size=self.cfg.batch_size,
-                          replace=len(cand) < self.cfg.batch_size)
+        if self.cfg.gap_sampling == "fixed":
+            return self._draw(rng, top, self.cfg.batch_size)
+        low = min(self.cfg.gap_min, top)
+        gaps = rng.integers(low, top + 1, size=self.cfg.batch_size)
+        return [p for g in gaps for p in self._draw(rng, int(g), 1)]
+
+    def _draw(self, rng: np.random.Generator, gap: int, n: int) -> list[tuple[int, int, int]]:
+        cand = [(s, a) for s, length in enumerate(self.lengths)
+                for a in pair_starts(length, gap, self.cfg.pair_stride)]
+        pick = rng.choice(len(cand), size=n, replace=len(cand) < n)
         return [(cand[k][0], int(cand[k][1]), int(cand[k][1]) + gap) for k in pick]
 
 
-def load_pairs(stores: list[FrameStore], picks: list[tuple[int, int, int]]) -> list[ScanPair]:
-    """Read the picked pairs (with ground truth where the store has poses)."""
-    return [ScanPair(stores[s].scan(a), stores[s].scan(b), stores[s].relative_pose(a, b))
-            for s, a, b in picks]
+def load_pairs(stores: list[FrameStore], picks: list[tuple[int, int, int]],
+               probe_gap: int = 0, min_gap: int = 0) -> list[ScanPair]:
+    """Read the picked pairs (with ground truth where the store has poses).
+
+    With ``probe_gap > 0``, pairs longer than ``min_gap`` also carry the scan
+    ``probe_gap`` frames after their source (the motion gate's probe).
+    """
+    out = []
+    for s, a, b in picks:
+        probe = (stores[s].scan(a + probe_gap)
+                 if probe_gap > 0 and b - a > min_gap and a + probe_gap < len(stores[s])
+                 else None)
+        out.append(ScanPair(stores[s].scan(a), stores[s].scan(b), stores[s].relative_pose(a, b),
+                            gap=b - a, probe=probe, probe_gap=probe_gap if probe is not None
+                            else 0))
+    return out
 
 
 def sti_frames(lengths: list[int], batch_size: int, seed: int,

@@ -31,6 +31,7 @@ class StepStats:
     num_labels: float = NAN  # dense pseudo-labels (or STI positives) per pair
     num_sparse_labels: float = NAN
     labelled: float = NAN  # share of pairs whose pose was trusted (>= fgc.min_inliers)
+    gated: float = NAN  # share of pairs the motion gate refused (motion_gate.py)
     teacher_inliers: float = NAN  # |C+| of the labelling pass (phi), per pair
     teacher_inliers_pass1: float = NAN  # |C+| of the teacher's own pass
     hard_samples: float = NAN

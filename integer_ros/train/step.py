@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -29,7 +30,7 @@ from torch import nn
 
 from ..config import ModelConfig, resolve_device
 from ..preprocess import voxel_downsample
-from . import distributed
+from . import distributed, motion_gate
 from .config import TrainConfig
 from .data import ScanPair
 from .fgc import FGCResult, dense_labels, mine, residuals, sparse_labels
@@ -88,12 +89,14 @@ class TeacherStudentStep(Optimised):
         rngs, gens = distributed.step_streams(c.seed, TS_STREAM, self.step_count, len(pairs))
         dense = [(prepare(p.source, c, r), prepare(p.target, c, r))
                  for p, r in zip(pairs, rngs)]
-        # 1-2. teacher features and FGCM pass 1
-        kps, inputs, pass1 = self._teacher_pass(dense, gens)
+        # 1-2. teacher features and FGCM pass 1 (+ the motion gate's probe poses)
+        kps, inputs, pass1, trusted = self._teacher_pass(dense, pairs, rngs, gens)
+        pass1 = [r if ok else motion_gate.refuse(r) for r, ok in zip(pass1, trusted)]
         # 3. PBSA -> phi, FGCM pass 2 (the labelling pass)
         pass2, loss_pbsa, n_hard = pass1, NAN, 0
         if c.pbsa.enabled:
             pass2, loss_pbsa, n_hard = self._adapted_pass(dense, kps, inputs, pass1, gens)
+            pass2 = [r if ok else motion_gate.refuse(r) for r, ok in zip(pass2, trusted)]
         # 4. n_c dense labels per pair (keypoint rows)
         labels = []
         for k, res in enumerate(pass2):
@@ -111,6 +114,7 @@ class TeacherStudentStep(Optimised):
             num_labels=float(np.mean([len(x) for x in labels])),
             num_sparse_labels=parts["num_sparse"],
             labelled=float(np.mean([len(x) > 0 for x in labels])),
+            gated=float(np.mean([not ok for ok in trusted])),
             teacher_inliers=float(np.mean([len(r.inliers) for r in pass2])),
             teacher_inliers_pass1=float(np.mean([len(r.inliers) for r in pass1])),
             hard_samples=n_hard / len(pairs),
@@ -129,19 +133,43 @@ class TeacherStudentStep(Optimised):
             return distributed.apply_step(self, model, loss)
         return super()._apply(model, loss)
 
-    def _teacher_pass(self, dense, gens):
-        """Teacher features of the dense views, FGC samples, and FGCM pass 1."""
+    def _teacher_pass(self, dense, pairs, rngs, gens):
+        """Teacher features of the dense views, FGC samples, FGCM pass 1, and per pair
+        whether the motion gate trusts pass 1's pose (True where it does not apply)."""
         from ..model import forward_points
 
         c, dev = self.cfg, self.device
+        gate = c.motion_gate
+        probed = [k for k, p in enumerate(pairs)
+                  if p.probe is not None and motion_gate.needs_probe(p.gap, gate)]
+        probes = [prepare(pairs[k].probe, c, rngs[k]) for k in probed]
         with torch.no_grad():
-            out = forward_points(self.teacher, [x for d in dense for x in d],
+            out = forward_points(self.teacher, [x for d in dense for x in d] + probes,
                                  c.data.voxel_size, dev)
-        kps = [torch.from_numpy(kp).to(dev) for kp, _ in out]
+        kps = [torch.from_numpy(kp).to(dev) for kp, _ in out[:2 * len(dense)]]
         inputs = [PassInput(dense[k], sample(len(kps[2 * k]), c.fgc.num_samples, gens[k], dev),
                             sample(len(kps[2 * k + 1]), c.fgc.num_samples, gens[k], dev))
                   for k in range(len(dense))]
-        return kps, inputs, self._fgc(inputs, kps, [f for _, f in out])
+        pass1 = self._fgc(inputs, kps, [f for _, f in out[:2 * len(dense)]])
+        trusted = [True] * len(dense)
+        for n, k in enumerate(probed):
+            trusted[k] = self._probe_agrees(pairs[k], kps[2 * k], out[2 * k][1], inputs[k],
+                                            out[2 * len(dense) + n], pass1[k], gens[k])
+        return kps, inputs, pass1, trusted
+
+    def _probe_agrees(self, pair, kp_src, f_src, inp, probe_out, res, gen) -> bool:
+        """Register (source, probe) with the teacher (one SC2-PCR on its matches) and check
+        the far pose against it; a probe without a trusted pose refuses the pair."""
+        c, dev = self.cfg, self.device
+        kp_probe = torch.from_numpy(probe_out[0]).to(dev)
+        rows = sample(len(kp_probe), c.fgc.num_samples, gen, dev)
+        est = mine(kp_src[inp.sample_p], kp_probe[rows], f_src[inp.sample_p],
+                   probe_out[1][rows], replace(c.fgc, enabled=False), c.sc2pcr,
+                   c.matching.mode)
+        if len(est.inliers) < c.fgc.min_inliers:
+            return False
+        return motion_gate.consistent(res.T_target_source, est.T_target_source, pair.gap,
+                                      pair.probe_gap, c.motion_gate)
 
     def _adapted_pass(self, dense, kps, inputs, pass1, gens):
         """PBSA on a transient copy phi of the teacher, then FGCM pass 2 with phi."""

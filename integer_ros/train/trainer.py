@@ -36,6 +36,7 @@ from .step import TeacherStudentStep
 from .sti import TeacherInitStep
 
 LAST, STUDENT, TEACHER_STI = "last.pt", "student.pt", "teacher_sti.pt"
+SNAPSHOTS = "snapshots"  # stage-2 students every log.snapshot_every steps
 LOG_CSV, CURVES_PNG, CONFIG_YAML = "log.csv", "curves.png", "config.yaml"
 
 
@@ -263,7 +264,9 @@ def _stage2(cfg, out, state, stores, log, device, final, teacher, sti_steps):
     while ts.step_count < ts_cfg.steps:
         step = ts.step_count
         picks = distributed.shard(schedule.pairs(step))  # DDP: this rank's slice
-        stats = ts.step(load_pairs(stores, picks), gap=schedule.gap(step))
+        gate = cfg.motion_gate
+        pairs = load_pairs(stores, picks, gate.probe_gap if gate.enabled else 0, gate.min_gap)
+        stats = ts.step(pairs, gap=schedule.gap(step))
         _record(cfg, out, log, bar, stats, final, ts, "ts", sti_steps + ts.step_count,
                 ts_cfg.steps)
     bar.close()
@@ -280,5 +283,10 @@ def _record(cfg, out, log, bar, stats, final, stepper, stage, global_step, steps
     final[stage] = stats.as_dict()
     if stepper.step_count % cfg.log.checkpoint_every == 0 or stepper.step_count == steps:
         _save_last(out, cfg, stage, stepper, global_step)
+    every = cfg.log.snapshot_every
+    if stage == "ts" and every and stepper.step_count % every == 0:
+        name = f"student_ts{stepper.step_count:05d}.pt"
+        _save_model(out / SNAPSHOTS / name, stepper.student, cfg, "student", stepper,
+                    global_step)
     if stepper.step_count % cfg.log.plot_every == 0 and distributed.is_main():  # DDP: rank 0
         plot_log(out / LOG_CSV, out / CURVES_PNG)
