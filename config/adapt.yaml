@@ -46,6 +46,7 @@ adapt:
       gap_min: 1
       gap_max: 30
       batch_size: 1
+      gap_sampling: uniform     # as config/train_kitti.yaml
     teacher_student:
       steps: 4000
       optim:
@@ -93,6 +94,12 @@ adapt:
       enabled: true
       voxel_size: 0.6
       lambda_sparse: 0.5
+    motion_gate:                # integer_ros/train/motion_gate.py; as config/train_kitti.yaml
+      enabled: true
+      probe_gap: 2
+      min_gap: 4
+      tol_abs: 2.0
+      tol_rel: 0.4
     adapt:
       out_dir: results/adapt
       resume: true

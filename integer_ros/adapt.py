@@ -31,7 +31,7 @@ from .config import require as _check
 from .errors import CheckpointError, ConfigError
 from .preprocess import prepare_points, voxel_downsample
 from .train.config import (ABContConfig, FGCConfig, FramesConfig, LogConfig, MDSConfig,
-                           PairsConfig, PBSAConfig, RegLossConfig, STIConfig,
+                           MotionGateConfig, PairsConfig, PBSAConfig, RegLossConfig, STIConfig,
                            TeacherStudentConfig, TrainConfig)
 from .train.data import frame_gap, pair_starts, step_rng
 
@@ -125,13 +125,15 @@ class AdaptNodeConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     matching: MatchingConfig = field(default_factory=MatchingConfig)
     sc2pcr: SC2PCRConfig = field(default_factory=SC2PCRConfig)
-    pairs: PairsConfig = field(default_factory=PairsConfig)
+    # uniform gaps and the motion gate, as the shipped recipe (config/train_kitti.yaml)
+    pairs: PairsConfig = field(default_factory=lambda: PairsConfig(gap_sampling="uniform"))
     teacher_student: TeacherStudentConfig = field(default_factory=TeacherStudentConfig)
     loss: RegLossConfig = field(default_factory=RegLossConfig)
     fgc: FGCConfig = field(default_factory=FGCConfig)
     pbsa: PBSAConfig = field(default_factory=PBSAConfig)
     abcont: ABContConfig = field(default_factory=ABContConfig)
     mds: MDSConfig = field(default_factory=MDSConfig)
+    motion_gate: MotionGateConfig = field(default_factory=lambda: MotionGateConfig(enabled=True))
     adapt: AdaptSection = field(default_factory=AdaptSection)
     guard: GuardConfig = field(default_factory=GuardConfig)
     node: AdaptNodeSection = field(default_factory=AdaptNodeSection)
@@ -140,7 +142,7 @@ class AdaptNodeConfig:
         """The TrainConfig the shared step reads (and checkpoints record)."""
         shared = {f: getattr(self, f) for f in (
             "seed", "deterministic", "data", "model", "matching", "sc2pcr", "pairs",
-            "teacher_student", "loss", "fgc", "pbsa", "abcont", "mds")}
+            "teacher_student", "loss", "fgc", "pbsa", "abcont", "mds", "motion_gate")}
         frames = FramesConfig(store_voxel_size=self.adapt.store_voxel_size)
         return TrainConfig(**shared, frames=frames, sti=STIConfig(enabled=False, steps=0),
                            log=LogConfig(progress=False))  # no stage 1 online
@@ -237,6 +239,17 @@ class ScanBuffer:
             return []
         pick = rng.choice(len(cand), size=batch_size, replace=len(cand) < batch_size)
         return [(scans[cand[k]], scans[cand[k] + gap]) for k in pick]
+
+    def after(self, scan: BufferedScan, frames: int) -> BufferedScan | None:
+        """The scan ``frames`` after ``scan`` in its segment (None: gone or not there)."""
+        with self._lock:
+            scans = list(self._scans)
+        for i, s in enumerate(scans):
+            if s is scan:
+                j = i + frames
+                ok = j < len(scans) and scans[j].segment == scan.segment
+                return scans[j] if ok else None
+        return None
 
 
 def _run_lengths(values: list[int]) -> list[int]:
@@ -453,16 +466,29 @@ class Adapter:
 
         c = self.cfg
         gap = scheduled_gap(self.step, c, self.buffer.max_gap())
-        picks = self.buffer.pick(gap, c.pairs.batch_size, c.pairs.pair_stride,
-                                 step_rng(c.seed, ADAPT_STREAM, self.step))
+        rng = step_rng(c.seed, ADAPT_STREAM, self.step)
+        if c.pairs.gap_sampling == "uniform" and gap >= 1:  # as the offline PairSchedule
+            gap = int(rng.integers(min(c.pairs.gap_min, gap), gap + 1))
+        picks = self.buffer.pick(gap, c.pairs.batch_size, c.pairs.pair_stride, rng)
         if not picks:
             return None
-        stats = self.ts.step([ScanPair(s.points, t.points) for s, t in picks], gap=gap)
+        stats = self.ts.step([self._pair(s, t, gap) for s, t in picks], gap=gap)
         self.interval.append(stats)
         self.last_stats = stats
         self.steps_this_run += 1
         self._step_times.append(time.monotonic())
         return stats
+
+    def _pair(self, source: BufferedScan, target: BufferedScan, gap: int):
+        """A training pair; with the motion gate on, far pairs carry their probe scan."""
+        from .train.data import ScanPair
+        from .train.motion_gate import needs_probe
+
+        g = self.cfg.motion_gate
+        probe = self.buffer.after(source, g.probe_gap) if needs_probe(gap, g) else None
+        return ScanPair(source.points, target.points, gap=gap,
+                        probe=None if probe is None else probe.points,
+                        probe_gap=g.probe_gap if probe is not None else 0)
 
     def interval_due(self) -> bool:
         """A full interval, or a non-finite loss (no point training on from NaN weights)."""

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from integer_ros.adapt import (AdaptNodeConfig, CheckpointRotation, GuardConfig, ScanBuffer,
-                               judge, load_adapt_config, scheduled_gap, thin_scan)
+from integer_ros.adapt import (AdaptNodeConfig, BufferedScan, CheckpointRotation, GuardConfig,
+                               ScanBuffer, judge, load_adapt_config, scheduled_gap, thin_scan)
 from integer_ros.config import DataConfig
 from integer_ros.errors import CheckpointError, ConfigError
 
@@ -58,6 +58,11 @@ def test_buffer_segments_on_stamp_jumps_and_pairs_never_span_them():
     assert buf.pick(4, 1, 1, rng) == []
     strided = {int(s.points[0, 0]) for s, _ in buf.pick(1, 50, 2, rng)}
     assert strided <= {0, 2, 4, 6, 7}  # every 2nd scan of each segment starts a pair
+    # the motion gate's probe: a later scan of the same segment only
+    src, _ = only[0]
+    assert buf.after(src, 2).points[0, 0] == 2.0 and buf.after(src, 3).points[0, 0] == 3.0
+    assert buf.after(src, 4) is None  # the next segment
+    assert buf.after(BufferedScan(0, _pts(1), 0), 1) is None  # not in the buffer
 
 
 def test_thin_scan_crops_and_voxelises_like_the_frame_store():
