@@ -127,3 +127,4 @@ def test_training_with_gate_writes_snapshots_that_load(setup, tmp_path):
     assert meta["extra"]["role"] == "student" and meta["extra"]["stage_step"] == 2
     rows = [r for r in read_log(run.log) if r["stage"] == "ts"]
     assert len(rows) == 4 and all(r["gated"] in ("0.0", "1.0") for r in rows)
+    assert all(1 <= float(r["pair_gap"]) <= int(r["gap"]) for r in rows)  # drawn up to it

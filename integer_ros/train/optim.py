@@ -40,7 +40,8 @@ class StepStats:
     fgc_iters_pass2: float = NAN
     fgc_time_pass1: float = NAN  # s per pass (all pairs of the batch)
     fgc_time_pass2: float = NAN
-    gap: int = 0
+    gap: int = 0  # the scheduled (largest) frame gap of the step
+    pair_gap: float = NAN  # mean frame gap of the step's pairs (gap_sampling: uniform draws)
     seconds: float = NAN
 
     def as_dict(self) -> dict:

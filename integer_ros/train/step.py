@@ -123,7 +123,8 @@ class TeacherStudentStep(Optimised):
             fgc_iters_pass2=float(np.mean([r.iterations for r in pass2])),
             fgc_time_pass1=float(sum(r.seconds for r in pass1)),
             fgc_time_pass2=float(sum(r.seconds for r in pass2)) if pass2 is not pass1 else NAN,
-            gap=gap, seconds=time.perf_counter() - t0)
+            gap=gap, pair_gap=float(np.mean([p.gap for p in pairs])) if all(
+                p.gap for p in pairs) else NAN, seconds=time.perf_counter() - t0)
         stats = distributed.reduce_stats(stats)  # DDP: the global batch's statistics
         self.step_count += 1
         return stats
