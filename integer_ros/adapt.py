@@ -462,17 +462,16 @@ class Adapter:
     # ------------------------------------------------------------------ training
     def train_step(self):
         """One teacher-student step on pairs from the buffer; None when none can be formed."""
-        from .train.data import ScanPair
-
         c = self.cfg
-        gap = scheduled_gap(self.step, c, self.buffer.max_gap())
+        top = scheduled_gap(self.step, c, self.buffer.max_gap())
         rng = step_rng(c.seed, ADAPT_STREAM, self.step)
-        if c.pairs.gap_sampling == "uniform" and gap >= 1:  # as the offline PairSchedule
-            gap = int(rng.integers(min(c.pairs.gap_min, gap), gap + 1))
+        gap = top
+        if c.pairs.gap_sampling == "uniform" and top >= 1:  # as the offline PairSchedule
+            gap = int(rng.integers(min(c.pairs.gap_min, top), top + 1))
         picks = self.buffer.pick(gap, c.pairs.batch_size, c.pairs.pair_stride, rng)
         if not picks:
             return None
-        stats = self.ts.step([self._pair(s, t, gap) for s, t in picks], gap=gap)
+        stats = self.ts.step([self._pair(s, t, gap) for s, t in picks], gap=top)
         self.interval.append(stats)
         self.last_stats = stats
         self.steps_this_run += 1

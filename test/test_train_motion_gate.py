@@ -81,7 +81,8 @@ def _step(setup, monkeypatch, lie: bool):
     ts = step_mod.TeacherStudentStep(cfg, step_mod.build_model(cfg.model, 0, dev), oracle, dev,
                                      total_steps=1)
     pairs = load_pairs([store], [(0, 0, 8)], cfg.motion_gate.probe_gap, cfg.motion_gate.min_gap)
-    assert pairs[0].probe is not None and pairs[0].gap == 8 and pairs[0].probe_gap == 2
+    assert pairs[0].gap == 8 and pairs[0].probe_gap == 2
+    assert np.array_equal(pairs[0].probe, store.scan(2))  # the scan 2 frames after the source
     # order of the teacher's forward: source, target, then the probes
     oracle.poses = [store.poses[0], store.poses[0] if lie else store.poses[8], store.poses[2]]
     return ts.step(pairs, gap=8)
@@ -108,6 +109,22 @@ def test_without_the_gate_the_lie_gives_wrong_labels(setup, monkeypatch):
     data["motion_gate"]["enabled"] = False
     s = _step((from_dict(TrainConfig, data), store, seq), monkeypatch, lie=True)
     assert s.labelled == 1.0 and s.tir < 0.2 and s.gated == 0.0, s
+    assert s.hard_samples > 0  # so the gated run's 0 hard samples is the gate's doing
+
+
+def test_a_far_pair_without_its_probe_is_refused(setup, monkeypatch):
+    from integer_ros.train import step as step_mod
+    from integer_ros.train.data import ScanPair
+
+    cfg, store, _ = setup
+    dev = torch.device("cpu")
+    oracle = Oracle(cfg.data.voxel_size, dim=cfg.model.out_channels)
+    monkeypatch.setattr(step_mod, "ema_update", lambda *a: None)
+    ts = step_mod.TeacherStudentStep(cfg, step_mod.build_model(cfg.model, 0, dev), oracle, dev,
+                                     total_steps=1)
+    oracle.poses = [store.poses[0], store.poses[8]]  # a true pose, but nothing to check it
+    s = ts.step([ScanPair(store.scan(0), store.scan(8), gap=8)], gap=8)
+    assert s.gated == 1.0 and s.labelled == 0.0 and s.teacher_inliers_pass1 > 50, s
 
 
 def test_training_with_gate_writes_snapshots_that_load(setup, tmp_path):
@@ -126,5 +143,5 @@ def test_training_with_gate_writes_snapshots_that_load(setup, tmp_path):
     _, meta = model_from_checkpoint(snaps[0])
     assert meta["extra"]["role"] == "student" and meta["extra"]["stage_step"] == 2
     rows = [r for r in read_log(run.log) if r["stage"] == "ts"]
-    assert len(rows) == 4 and all(r["gated"] in ("0.0", "1.0") for r in rows)
+    assert len(rows) == 4 and all(r["gated"] in ("0.0", "1.0") for r in rows)  # batch 1
     assert all(1 <= float(r["pair_gap"]) <= int(r["gap"]) for r in rows)  # drawn up to it

@@ -90,13 +90,15 @@ class TeacherStudentStep(Optimised):
         dense = [(prepare(p.source, c, r), prepare(p.target, c, r))
                  for p, r in zip(pairs, rngs)]
         # 1-2. teacher features and FGCM pass 1 (+ the motion gate's probe poses)
-        kps, inputs, pass1, trusted = self._teacher_pass(dense, pairs, rngs, gens)
-        pass1 = [r if ok else motion_gate.refuse(r) for r, ok in zip(pass1, trusted)]
-        # 3. PBSA -> phi, FGCM pass 2 (the labelling pass)
+        kps, inputs, raw1, probes = self._teacher_pass(dense, pairs, rngs, gens)
+        pass1, refused = self._gate(pairs, raw1, probes)
+        # 3. PBSA -> phi, FGCM pass 2 (the labelling pass), gated again on its own pose
         pass2, loss_pbsa, n_hard = pass1, NAN, 0
         if c.pbsa.enabled:
             pass2, loss_pbsa, n_hard = self._adapted_pass(dense, kps, inputs, pass1, gens)
-            pass2 = [r if ok else motion_gate.refuse(r) for r, ok in zip(pass2, trusted)]
+            if pass2 is not pass1:
+                pass2, refused2 = self._gate(pairs, pass2, probes)
+                refused = [a or b for a, b in zip(refused, refused2)]
         # 4. n_c dense labels per pair (keypoint rows)
         labels = []
         for k, res in enumerate(pass2):
@@ -114,14 +116,14 @@ class TeacherStudentStep(Optimised):
             num_labels=float(np.mean([len(x) for x in labels])),
             num_sparse_labels=parts["num_sparse"],
             labelled=float(np.mean([len(x) > 0 for x in labels])),
-            gated=float(np.mean([not ok for ok in trusted])),
+            gated=float(np.mean(refused)),
             teacher_inliers=float(np.mean([len(r.inliers) for r in pass2])),
-            teacher_inliers_pass1=float(np.mean([len(r.inliers) for r in pass1])),
+            teacher_inliers_pass1=float(np.mean([len(r.inliers) for r in raw1])),  # ungated
             hard_samples=n_hard / len(pairs),
             tir=_tir(pairs, kps, labels, c.log.tir_threshold),
-            fgc_iters_pass1=float(np.mean([r.iterations for r in pass1])),
+            fgc_iters_pass1=float(np.mean([r.iterations for r in raw1])),
             fgc_iters_pass2=float(np.mean([r.iterations for r in pass2])),
-            fgc_time_pass1=float(sum(r.seconds for r in pass1)),
+            fgc_time_pass1=float(sum(r.seconds for r in raw1)),
             fgc_time_pass2=float(sum(r.seconds for r in pass2)) if pass2 is not pass1 else NAN,
             gap=gap, pair_gap=float(np.mean([p.gap for p in pairs])) if all(
                 p.gap for p in pairs) else NAN, seconds=time.perf_counter() - t0)
@@ -135,14 +137,13 @@ class TeacherStudentStep(Optimised):
         return super()._apply(model, loss)
 
     def _teacher_pass(self, dense, pairs, rngs, gens):
-        """Teacher features of the dense views, FGC samples, FGCM pass 1, and per pair
-        whether the motion gate trusts pass 1's pose (True where it does not apply)."""
+        """Teacher features of the dense views, FGC samples, FGCM pass 1, and per pair the
+        motion gate's probe: the teacher's pose for (source, probe), or None (no gate)."""
         from ..model import forward_points
 
         c, dev = self.cfg, self.device
-        gate = c.motion_gate
         probed = [k for k, p in enumerate(pairs)
-                  if p.probe is not None and motion_gate.needs_probe(p.gap, gate)]
+                  if p.probe is not None and motion_gate.needs_probe(p.gap, c.motion_gate)]
         probes = [prepare(pairs[k].probe, c, rngs[k]) for k in probed]
         with torch.no_grad():
             out = forward_points(self.teacher, [x for d in dense for x in d] + probes,
@@ -152,25 +153,35 @@ class TeacherStudentStep(Optimised):
                             sample(len(kps[2 * k + 1]), c.fgc.num_samples, gens[k], dev))
                   for k in range(len(dense))]
         pass1 = self._fgc(inputs, kps, [f for _, f in out[:2 * len(dense)]])
-        trusted = [True] * len(dense)
+        poses: list[torch.Tensor | None] = [None] * len(dense)
         for n, k in enumerate(probed):
-            trusted[k] = self._probe_agrees(pairs[k], kps[2 * k], out[2 * k][1], inputs[k],
-                                            out[2 * len(dense) + n], pass1[k], gens[k])
-        return kps, inputs, pass1, trusted
+            poses[k] = self._probe_pose(kps[2 * k], out[2 * k][1], inputs[k],
+                                        out[2 * len(dense) + n], gens[k])
+        return kps, inputs, pass1, poses
 
-    def _probe_agrees(self, pair, kp_src, f_src, inp, probe_out, res, gen) -> bool:
-        """Register (source, probe) with the teacher (one SC2-PCR on its matches) and check
-        the far pose against it; a probe without a trusted pose refuses the pair."""
+    def _probe_pose(self, kp_src, f_src, inp, probe_out, gen) -> torch.Tensor | None:
+        """The teacher's pose of (source, probe): one SC2-PCR on its matches; None when it
+        has too few inliers to be trusted."""
         c, dev = self.cfg, self.device
         kp_probe = torch.from_numpy(probe_out[0]).to(dev)
         rows = sample(len(kp_probe), c.fgc.num_samples, gen, dev)
         est = mine(kp_src[inp.sample_p], kp_probe[rows], f_src[inp.sample_p],
                    probe_out[1][rows], replace(c.fgc, enabled=False), c.sc2pcr,
                    c.matching.mode)
-        if len(est.inliers) < c.fgc.min_inliers:
-            return False
-        return motion_gate.consistent(res.T_target_source, est.T_target_source, pair.gap,
-                                      pair.probe_gap, c.motion_gate)
+        return est.T_target_source if len(est.inliers) >= c.fgc.min_inliers else None
+
+    def _gate(self, pairs, results: list[FGCResult], probes: list[torch.Tensor | None]
+              ) -> tuple[list[FGCResult], list[bool]]:
+        """The motion gate on one pass: a gated pair (``needs_probe``) keeps its result only
+        when its probe pose exists and agrees; a gated pair without a probe (evicted from
+        the adapt node's buffer) is refused too.  Returns the results and who was refused."""
+        g = self.cfg.motion_gate
+        refused = [motion_gate.needs_probe(p.gap, g) and (
+            T is None or not motion_gate.consistent(r.T_target_source, T, p.gap, p.probe_gap, g))
+            for p, r, T in zip(pairs, results, probes)]
+        if not any(refused):
+            return results, refused
+        return [motion_gate.refuse(r) if no else r for r, no in zip(results, refused)], refused
 
     def _adapted_pass(self, dense, kps, inputs, pass1, gens):
         """PBSA on a transient copy phi of the teacher, then FGCM pass 2 with phi."""
