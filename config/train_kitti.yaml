@@ -1,20 +1,24 @@
 # Recipe of the shipped weights (integer_ros/weights/student_kitti.pt): INTEGER without
-# pose labels, sized for ~3 h on a 2-core CPU.  Schema: integer_ros/train/config.py
+# pose labels, sized for ~2 h on a 2-core CPU.  Schema: integer_ros/train/config.py
 # (unknown keys are an error); values METHOD.md gives are kept, the others are chosen
 # here and justified in the schema's comments or below.
 #
 # Data (poses inside are read for the tIR curve only):
 #   integer-ros simulate data/sim_kitti --split          # sequences 00-10, 200 scans each
 #   integer-ros train --config config/train_kitti.yaml   # add --resume after a kill
-# Results: results/train-train_kitti/{student.pt,teacher_sti.pt,log.csv,curves.png}.
+# Results: results/train-train_kitti/{student.pt,teacher_sti.pt,log.csv,curves.png,
+# snapshots/student_tsNNNNN.pt}; pick among the snapshots on validation sequence 06:
+#   integer-ros evaluate data/bags/sim06 --compare learned@A.pt,learned@B.pt ...
 #
-# Wall time on this 2-core CPU, measured at these sizes on simulated KITTI-00 scans (~20k
-# voxels of 0.3 m per scan), median over steps while other jobs shared the CPU:
-#   stage 1 (STI)  0.52 s/step (1.0 CPU-s)  x 3000 = 26 min
-#   stage 2 (T-S)  3.1-4.2 s/step (6-7.5 CPU-s; FGCM 0.2-0.8 s of it) x 1800 = 1 h 35 - 2 h 6
-#   caching 1211 scans once ~2 min, plots and checkpoints ~3 min
-# -> about 2 h 10 - 2 h 40, leaving room for FGC's extra iterations once the teacher
-# finds more inliers.  Kill it any time and rerun with --resume.
+# Wall time on this 2-core CPU (~20k voxels of 0.3 m per scan), step times from log.csv:
+#   stage 1 (STI)  0.49 s/step median x 3000 = 26 min (62 min of step time with other
+#                  jobs on the cores)
+#   stage 2 (T-S)  3.36 s/step median, p95 5.2 (FGCM 0.1-0.3 s of it, the motion gate's
+#                  probe ~0.3 s) x 1200 = 69 min of step time, 71 min wall, RSS ~1.4 GB flat
+#   caching 1211 scans once ~2 min, plots, checkpoints and snapshots ~2 min
+# -> about 1 h 40 - 2 h 20.  Kill it any time and rerun with --resume.
+# The shipped weights ran stage 2 alone from the session-2 run's stage-1 teacher
+# (--set model.checkpoint=RUN/teacher_sti.pt --set sti.enabled=false), 71 min.
 # On a CUDA GPU (--device cuda) raise the schedule from the same command, e.g.
 #   --set sti.steps=20000 --set teacher_student.steps=20000 --set pairs.batch_size=4
 seed: 0
@@ -66,7 +70,7 @@ sti:
   batch_size: 1
   optim: {name: adam, lr: 0.001, final_lr_ratio: 0.1, weight_decay: 0.0001, grad_clip: 10.0}
 teacher_student:
-  steps: 1200               # ~1 h 20; the 30-frame gap is reached at the last step
+  steps: 1200               # 71 min here; the 30-frame gap is reached at the last step
   optim: {name: adam, lr: 0.0005, final_lr_ratio: 0.1, weight_decay: 0.0001, grad_clip: 10.0}
   ema_momentum: 0.99        # teacher time constant 100 steps, ~6 % of the stage
   student_init: teacher
