@@ -249,7 +249,7 @@ SCRIPT = [str(Path(sys.executable).with_name("adapt"))]
      "adapt: error: adapt.checkpoint_every and adapt.keep_last must be >= 1"),
     (MODULE, ["-p", "sti.steps:=3"],  # stage 1 is not the node's
      "adapt: error: unknown config key(s): sti; valid: abcont, adapt, data, deterministic, "
-     "fgc, guard, loss, matching, mds, model, node, pairs, pbsa, sc2pcr, seed, "
+     "fgc, guard, loss, matching, mds, model, motion_gate, node, pairs, pbsa, sc2pcr, seed, "
      "teacher_student"),
     (SCRIPT, ["-p", "model.checkpoint:=/nonexistent/w.pt"],
      "adapt: error: checkpoint '/nonexistent/w.pt' does not exist (model.checkpoint); use "
