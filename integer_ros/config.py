@@ -371,6 +371,12 @@ class RegisterNodeSection:
 class RegisterNodeConfig(RegistratorConfig):
     """Everything the register node reads: the registration config plus ``node.*``."""
 
+    # One torch thread: the node computes in its worker thread, and there torch's 2-thread
+    # kernels ran slower than one thread (measured on this 2-core CPU, real KITTI scan,
+    # Registrator in a Python thread: describe 650-690 ms at 2 threads vs 235-275 ms at 1;
+    # the main thread at 2 threads: 165 ms; index_add_ alone 1.3 vs 0.6 ms).  Set more
+    # where the node has more cores and measure.
+    model: ModelConfig = field(default_factory=lambda: ModelConfig(num_threads=1))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 
 
