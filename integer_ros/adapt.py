@@ -33,7 +33,7 @@ from .preprocess import prepare_points, voxel_downsample
 from .train.config import (ABContConfig, FGCConfig, FramesConfig, LogConfig, MDSConfig,
                            MotionGateConfig, PairsConfig, PBSAConfig, RegLossConfig, STIConfig,
                            TeacherStudentConfig, TrainConfig)
-from .train.data import frame_gap, pair_starts, step_rng
+from .train.data import draw_gaps, frame_gap, pair_starts, step_rng
 
 ADAPT_STREAM = 22  # rng stream of the buffer's pair picks (data.py: 1, 2; step.py: 12)
 PREFIX, SUFFIX = "adapt-", ".pt"
@@ -467,7 +467,7 @@ class Adapter:
         rng = step_rng(c.seed, ADAPT_STREAM, self.step)
         gap = top
         if c.pairs.gap_sampling == "uniform" and top >= 1:  # as the offline PairSchedule
-            gap = int(rng.integers(min(c.pairs.gap_min, top), top + 1))
+            gap = int(draw_gaps(rng, top, c.pairs, 1)[0])
         picks = self.buffer.pick(gap, c.pairs.batch_size, c.pairs.pair_stride, rng)
         if not picks:
             return None

@@ -80,7 +80,7 @@ def _step(setup, monkeypatch, lie: bool):
     monkeypatch.setattr(step_mod, "ema_update", lambda *a: None)  # oracle != student arch
     ts = step_mod.TeacherStudentStep(cfg, step_mod.build_model(cfg.model, 0, dev), oracle, dev,
                                      total_steps=1)
-    pairs = load_pairs([store], [(0, 0, 8)], cfg.motion_gate.probe_gap, cfg.motion_gate.min_gap)
+    pairs = load_pairs([store], [(0, 0, 8)], cfg.motion_gate)
     assert pairs[0].gap == 8 and pairs[0].probe_gap == 2
     assert np.array_equal(pairs[0].probe, store.scan(2))  # the scan 2 frames after the source
     # order of the teacher's forward: source, target, then the probes

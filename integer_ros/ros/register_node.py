@@ -15,7 +15,7 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -32,8 +32,7 @@ from ..config import RegisterNodeSection
 from ..errors import CloudFormatError
 from ..odometry import KeyframePolicy, OdometryTracker, TrackStep, covariance_from_inliers
 from .msgs import (cloud_from_msg, diagnostic_array, diagnostic_status, ns_to_stamp,
-                   odometry_msg, pose_stamped_msg,
-                   relative_pose_msg, stamp_to_ns)
+                   odometry_msg, pose_stamped_msg, relative_pose_msg, stamp_to_ns)
 from .pairing import DropOldestQueue, StampPairer
 from .spin import run_node
 from .params import current_value, declare_config
@@ -320,14 +319,11 @@ class RegisterNode(Node):
         """Count the scan and publish its timing on ~/timing (stamped with the scan)."""
         if "node_total" not in scan.timing_ms:  # a first scan: no pair, odometry only
             self._stage(scan, "node_total", (time.perf_counter() - scan.t_recv) * 1e3)
-        msg = DiagnosticArray()
+        msg = DiagnosticArray(status=[diagnostic_status(
+            self, DiagnosticStatus.OK, "scan timing", "ms per stage",
+            {f"{k}_ms": f"{v:.3f}" for k, v in scan.timing_ms.items()})])
         msg.header.stamp = ns_to_stamp(scan.stamp_ns)
         msg.header.frame_id = scan.frame_id
-        msg.status = [DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=f"{self.get_name()}: scan timing",
-            message="ms per stage", hardware_id=self.get_fully_qualified_name(),
-            values=[KeyValue(key=f"{k}_ms", value=f"{v:.3f}")
-                    for k, v in scan.timing_ms.items()])]
         self.pub_timing.publish(msg)
         now_ns = self.get_clock().now().nanoseconds
         if now_ns > 0:

@@ -26,7 +26,7 @@ import numpy as np
 from ..errors import DatasetError
 from ..geometry import invert
 from ..preprocess import prepare_points, voxel_downsample
-from .config import FramesConfig, PairsConfig
+from .config import FramesConfig, MotionGateConfig, PairsConfig
 
 STORE_VERSION = 1
 
@@ -230,6 +230,12 @@ def step_rng(seed: int, stage: int, step: int) -> np.random.Generator:
     return np.random.default_rng([seed, stage, step])
 
 
+def draw_gaps(rng: np.random.Generator, top: int, cfg: PairsConfig, n: int) -> np.ndarray:
+    """``gap_sampling: uniform``: ``n`` gaps from ``[gap_min, top]`` (the offline schedule
+    and the adapt node draw through here)."""
+    return rng.integers(min(cfg.gap_min, top), top + 1, size=n)
+
+
 class PairSchedule:
     """Which real pairs stage 2 trains on at each step (stateless, seeded).
 
@@ -261,8 +267,7 @@ class PairSchedule:
         rng = step_rng(self.seed, 2, step)
         if self.cfg.gap_sampling == "fixed":
             return self._draw(rng, top, self.cfg.batch_size)
-        low = min(self.cfg.gap_min, top)
-        gaps = rng.integers(low, top + 1, size=self.cfg.batch_size)
+        gaps = draw_gaps(rng, top, self.cfg, self.cfg.batch_size)
         return [p for g in gaps for p in self._draw(rng, int(g), 1)]
 
     def _draw(self, rng: np.random.Generator, gap: int, n: int) -> list[tuple[int, int, int]]:
@@ -273,20 +278,16 @@ class PairSchedule:
 
 
 def load_pairs(stores: list[FrameStore], picks: list[tuple[int, int, int]],
-               probe_gap: int = 0, min_gap: int = 0) -> list[ScanPair]:
-    """Read the picked pairs (with ground truth where the store has poses).
-
-    With ``probe_gap > 0``, pairs longer than ``min_gap`` also carry the scan
-    ``probe_gap`` frames after their source (the motion gate's probe).
-    """
+               gate: MotionGateConfig | None = None) -> list[ScanPair]:
+    """Read the picked pairs (with ground truth where the store has poses); with ``gate``,
+    pairs longer than ``gate.min_gap`` also carry the scan ``gate.probe_gap`` frames after
+    their source (always inside the sequence: ``probe_gap <= min_gap < gap``)."""
     out = []
     for s, a, b in picks:
-        probe = (stores[s].scan(a + probe_gap)
-                 if probe_gap > 0 and b - a > min_gap and a + probe_gap < len(stores[s])
-                 else None)
+        probed = gate is not None and b - a > gate.min_gap
         out.append(ScanPair(stores[s].scan(a), stores[s].scan(b), stores[s].relative_pose(a, b),
-                            gap=b - a, probe=probe, probe_gap=probe_gap if probe is not None
-                            else 0))
+                            gap=b - a, probe=stores[s].scan(a + gate.probe_gap) if probed
+                            else None, probe_gap=gate.probe_gap if probed else 0))
     return out
 
 

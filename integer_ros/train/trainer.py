@@ -264,9 +264,8 @@ def _stage2(cfg, out, state, stores, log, device, final, teacher, sti_steps):
     while ts.step_count < ts_cfg.steps:
         step = ts.step_count
         picks = distributed.shard(schedule.pairs(step))  # DDP: this rank's slice
-        gate = cfg.motion_gate
-        pairs = load_pairs(stores, picks, gate.probe_gap if gate.enabled else 0, gate.min_gap)
-        stats = ts.step(pairs, gap=schedule.gap(step))
+        gate = cfg.motion_gate if cfg.motion_gate.enabled else None  # None: no probes read
+        stats = ts.step(load_pairs(stores, picks, gate), gap=schedule.gap(step))
         _record(cfg, out, log, bar, stats, final, ts, "ts", sti_steps + ts.step_count,
                 ts_cfg.steps)
     bar.close()
