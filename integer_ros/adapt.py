@@ -258,10 +258,11 @@ def _run_lengths(values: list[int]) -> list[int]:
 
 
 def scheduled_gap(step: int, cfg: AdaptNodeConfig, max_gap: int) -> int:
-    """EYOC's progressive gap at ``step`` (ramp over teacher_student.steps), capped by
-    what the buffer holds."""
+    """EYOC's progressive gap at ``step`` (ramp over pairs.ramp_steps, or over
+    teacher_student.steps when 0), capped by what the buffer holds."""
     p = cfg.pairs
-    return min(frame_gap(step, cfg.teacher_student.steps, p.gap_min, p.gap_max), max_gap)
+    ramp = p.ramp_steps or cfg.teacher_student.steps
+    return min(frame_gap(step, ramp, p.gap_min, p.gap_max), max_gap)
 
 
 # --------------------------------------------------------------------------- guard

@@ -50,6 +50,16 @@ def test_gap_grows_linearly_from_1_to_30():
     assert frame_gap(0, 0, 1, 30) == 1
 
 
+def test_ramp_steps_reach_gap_max_early_and_stay():
+    cfg = load_train_config(None, ["pairs.ramp_steps=10"]).pairs
+    sched = PairSchedule([100], cfg, total_steps=50, seed=0)
+    gaps = [sched.gap(s) for s in range(50)]
+    assert gaps[0] == 1 and gaps[9] == 30 and set(gaps[9:]) == {30}
+    assert PairSchedule([100], load_train_config(None, []).pairs, 50, 0).gap(9) < 10
+    with pytest.raises(Exception, match="ramp_steps"):
+        load_train_config(None, ["pairs.ramp_steps=-1"])
+
+
 def test_pairs_start_every_11_frames_at_the_scheduled_gap():
     cfg = load_train_config(None, ["pairs.batch_size=4"]).pairs
     sched = PairSchedule([100, 60], cfg, total_steps=50, seed=3)

@@ -60,9 +60,13 @@ class PairsConfig:
     # "uniform": the gap is drawn from [gap_min, scheduled gap], so the short gaps the
     # teacher labels well keep being trained while the range grows.
     gap_sampling: str = "fixed"
+    # Steps over which the gap grows to gap_max, then stays; 0 = the whole stage (EYOC).
+    # A stage 2 resumed from a student that already ran the ramp sets it short.
+    ramp_steps: int = 0
 
     def __post_init__(self) -> None:
         _check(self.pair_stride >= 1, "pairs.pair_stride must be >= 1")
+        _check(self.ramp_steps >= 0, "pairs.ramp_steps must be >= 0")
         _check(self.gap_sampling in ("fixed", "uniform"),
                "pairs.gap_sampling must be 'fixed' or 'uniform'")
         _check(1 <= self.gap_min <= self.gap_max, "pairs: need 1 <= gap_min <= gap_max")
@@ -153,9 +157,18 @@ class TeacherStudentConfig:
     # not given: the student starts as a copy of the STI teacher ("teacher"); "random"
     # starts it from scratch, and with EMA the teacher then forgets STI within ~100 steps.
     student_init: str = "teacher"
+    # Not in the paper: the student's source scan is turned about the sensor's z axis by
+    # a yaw drawn uniformly from [-student_yaw_deg, student_yaw_deg] per pair; the teacher
+    # labels the unturned pair and its labels follow the turn (step.py).  Consecutive
+    # real pairs rarely differ by more than a few degrees, so without it the student never
+    # learns the 40-75 deg turns of intersection pairs, where FPFH wins (session-3 Table 1:
+    # every [5,20) m miss had a true rotation of 42-75 deg).  0 = off (bit-identical).
+    student_yaw_deg: float = 0.0
 
     def __post_init__(self) -> None:
         _check(self.steps >= 0, "teacher_student.steps must be >= 0")
+        _check(0 <= self.student_yaw_deg <= 180,
+               "teacher_student.student_yaw_deg must be in [0, 180]")
         _check(0 <= self.ema_momentum < 1, "teacher_student.ema_momentum must be in [0, 1)")
         _check(self.student_init in STUDENT_INITS, f"teacher_student.student_init "
                f"'{self.student_init}': use one of {', '.join(STUDENT_INITS)}")

@@ -255,7 +255,8 @@ class PairSchedule:
     def gap(self, step: int) -> int:
         """The frame gap at ``step``, shortened to what the longest sequence allows."""
         c = self.cfg
-        return min(frame_gap(step, self.total, c.gap_min, c.gap_max), max(self.lengths) - 1)
+        ramp = c.ramp_steps or self.total
+        return min(frame_gap(step, ramp, c.gap_min, c.gap_max), max(self.lengths) - 1)
 
     def pairs(self, step: int) -> list[tuple[int, int, int]]:
         """``batch_size`` pairs ``(sequence, source frame, target frame)`` for ``step``.

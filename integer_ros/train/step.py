@@ -9,7 +9,8 @@ and the learning-rate schedule; ``step(pairs)`` runs for one mini-batch of real 
      from A+; FGCM pass 2: FGC with phi gives C+, A+, A- and the pose T;
   4. labels: n_c dense pairs (C+ subsampled / topped up by NN under T) and the sparse
      views' pairs C^ (NN under T within 2 m);
-  5. the student learns with ABCont on the dense view + lambda_1 x on the sparse (MDS);
+  5. the student learns with ABCont on the dense view + lambda_1 x on the sparse (MDS),
+     its source optionally turned by a random yaw (turn.py);
   6. the teacher follows the student by EMA.
 
 Randomness is a pure function of ``(seed, step)``, so a resumed run repeats an
@@ -30,7 +31,7 @@ from torch import nn
 
 from ..config import ModelConfig, resolve_device
 from ..preprocess import voxel_downsample
-from . import distributed, motion_gate
+from . import distributed, motion_gate, turn
 from .config import TrainConfig
 from .data import ScanPair
 from .fgc import FGCResult, dense_labels, mine, residuals, sparse_labels
@@ -210,23 +211,34 @@ class TeacherStudentStep(Optimised):
         return out
 
     def _student_update(self, dense, kps, labels, results, gens) -> dict:
-        """The student's loss: ABCont on the dense views + lambda_1 ABCont on the sparse."""
+        """The student's loss: ABCont on the dense views + lambda_1 ABCont on the sparse.
+
+        With ``student_yaw_deg`` the student's source views are turned (turn.py); its
+        labels and pose follow the turn."""
         from ..model import forward_points
 
         c, dev = self.cfg, self.device
-        clouds = [x for d in dense for x in d]
+        n = len(dense)
+        turns = [turn.draw_turn(g, c.teacher_student.student_yaw_deg) for g in gens]
+        clouds = [x for d, R in zip(dense, turns)
+                  for x in (d[0] if R is None else turn.turn_points(d[0], R), d[1])]
         if c.mds.enabled:
-            clouds += [voxel_downsample(x, c.mds.voxel_size)[0] for d in dense for x in d]
+            clouds += [voxel_downsample(x, c.mds.voxel_size)[0] for x in clouds[:2 * n]]
         self.student.train()
         outs = forward_points(self.student, clouds, c.data.voxel_size, dev)
-        n = len(dense)
-        if any(len(outs[i][0]) != len(kps[i]) for i in range(2 * n)):
+        if any(len(outs[i][0]) != len(kps[i]) for i in range(2 * n)
+               if i % 2 or turns[i // 2] is None):
             raise RuntimeError("student and teacher voxelised a cloud differently")
         total, reg_sum, corr_sum, sparse_sum, n_sparse = 0.0, 0.0, 0.0, 0.0, 0
         for k, res in enumerate(results):
             f_p, f_q = outs[2 * k][1], outs[2 * k + 1][1]
-            reg, corr = self._abcont(f_p, f_q, kps[2 * k], kps[2 * k + 1], labels[k], res,
-                                     gens[k])
+            kp_p, lab_k, R = kps[2 * k], labels[k], turns[k]
+            if R is not None:  # the student's own points of the turned source
+                kp_p = torch.from_numpy(outs[2 * k][0]).to(dev)
+                lab_k = turn.follow_labels(labels[k], kps[2 * k], kp_p, R,
+                                           c.data.voxel_size * 3 ** 0.5)
+                res = replace(res, T_target_source=turn.turned_pose(res.T_target_source, R))
+            reg, corr = self._abcont(f_p, f_q, kp_p, kps[2 * k + 1], lab_k, res, gens[k])
             term = reg + c.abcont.lambda_corr * corr
             reg_sum, corr_sum = reg_sum + float(reg.detach()), corr_sum + float(corr.detach())
             if c.mds.enabled:
