@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from .errors import CloudFormatError
+from .preprocess import voxel_key
 
 # Queries built from a level's own coordinates stay inside its key box when they move at
 # most this many cells, so they need no bounds check (kernels up to 13 are allowed).
@@ -260,12 +261,10 @@ def voxelize_fast(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np
     if len(points) == 0:
         return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
     q = np.floor(points / voxel_size).astype(np.int64)  # same expression as voxelize()
-    lo = q.min(0)
-    size = q.max(0) - lo + 1
-    if float(np.prod(size.astype(np.float64))) >= 2.0**62:
+    key = voxel_key(q)
+    if key is None:
+        size = q.max(0) - q.min(0) + 1
         raise CloudFormatError(f"cloud extent of {size.tolist()} voxels is too large")
-    shifted = q - lo
-    key = (shifted[:, 0] * size[1] + shifted[:, 1]) * size[2] + shifted[:, 2]
     _, first = np.unique(key, return_index=True)  # stable: first occurrence
     return q[first], first
 

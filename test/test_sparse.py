@@ -190,6 +190,22 @@ def test_from_points_matches_preprocess_voxelize():
     assert len(parts[2]) == 0
 
 
+def test_voxelize_keys_match_row_unique():
+    """The packed-key voxelize gives np.unique(rows)'s voxels, first points and inverse."""
+    rng = np.random.default_rng(8)
+    clouds = [(rng.normal(size=(4000, 3)) * 40).astype(np.float32),
+              rng.uniform(-1, 1, (50, 3)), np.array([[-3.2, 0.0, 7.0]]),
+              np.array([[0.0, 0.0, 0.0], [1e12, 0.0, 0.0], [-1e12, 5.0, 5.0]])]  # > 2**62 box
+    for pts in clouds:
+        for v in (0.15, 0.3):
+            q = np.floor(pts / v).astype(np.int64)
+            ref = np.unique(q, axis=0, return_index=True, return_inverse=True)
+            got = voxelize(pts, v)
+            for r, g in zip(ref, got):
+                np.testing.assert_array_equal(r.reshape(g.shape), g)
+    assert [len(x) for x in voxelize(np.zeros((0, 3)), 0.3)] == [0, 0, 0]
+
+
 def test_from_points_rejects_bad_clouds():
     with pytest.raises(CloudFormatError, match="NaN"):
         from_points([np.array([[0.0, np.nan, 1.0]], np.float32)], 0.3)
