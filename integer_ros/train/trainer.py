@@ -19,6 +19,8 @@ marked ``DDP`` are all that changes (integer_ros/train/distributed.py, docs/DIST
 from __future__ import annotations
 
 import copy
+import os
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -157,6 +159,11 @@ def _torch_settings(cfg: TrainConfig, device: torch.device):
              torch.is_deterministic_algorithms_warn_only_enabled())
     if cfg.model.num_threads > 0:
         torch.set_num_threads(cfg.model.num_threads)
+    if torch.get_num_threads() > 1 and os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE":
+        # measured here: stage-2 steps 6.8 s instead of 2.6 s at 2 threads (the sparse
+        # convs run thousands of short parallel regions; sleeping workers wake for each)
+        warnings.warn("OMP_WAIT_POLICY=PASSIVE makes multi-threaded training ~2.6x slower; "
+                      "unset it or use model.num_threads=1", stacklevel=2)
     torch.use_deterministic_algorithms(cfg.deterministic, warn_only=device.type != "cpu")
     try:
         yield
