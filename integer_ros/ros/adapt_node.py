@@ -41,7 +41,9 @@ SAVE_TIMEOUT_S = 600.0  # ~/save_now waits for the step in progress (minutes on 
 class AdaptNode(Node):
     """Buffers the scans of ``points`` and adapts the network to them in a worker thread."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, worker_thread: bool = True, **kwargs):
+        """``worker_thread=False``: the caller runs :meth:`run_worker` (main() does, in the
+        main thread, where torch's kernels run at full speed: ros/spin.py)."""
         super().__init__(NODE_NAME, **kwargs)
         # ConfigError: main() prints it and exits 2; nothing here is writable at run time
         self.cfg: AdaptNodeConfig = declare_config(self, AdaptNodeConfig, writable=())
@@ -71,8 +73,11 @@ class AdaptNode(Node):
         self.create_service(Trigger, "~/save_now", self._on_save_now, callback_group=control)
         self.create_timer(n.diagnostics_period, self._publish_diagnostics, callback_group=diag)
 
-        self._worker = threading.Thread(target=self._work, name="adapt-worker", daemon=True)
-        self._worker.start()
+        self._worker = None
+        if worker_thread:
+            self._worker = threading.Thread(target=self._work, name="adapt-worker",
+                                            daemon=True)
+            self._worker.start()
         self._log_start()
 
     def _log_start(self) -> None:
@@ -109,6 +114,14 @@ class AdaptNode(Node):
         self.get_logger().warning(f"skipping scan: {reason}", throttle_duration_sec=LOG_THROTTLE_S)
 
     # ------------------------------------------------------------------ worker
+    def run_worker(self) -> None:
+        """The training loop in the calling thread, until :meth:`stop_worker`."""
+        self._work()
+
+    def stop_worker(self) -> None:
+        """Ask the loop to return after the step in progress."""
+        self._stop.set()
+
     def _work(self) -> None:
         a = self.adapter
         while not self._stop.is_set():
@@ -281,9 +294,9 @@ class AdaptNode(Node):
         """Stop the worker after its step, then keep the steps since the last checkpoint
         (guarded; not announced: the graph may already be down)."""
         self._stop.set()
-        if self._worker.is_alive():
+        if self._worker is not None and self._worker.is_alive():
             self._worker.join(timeout=SAVE_TIMEOUT_S)
-        if not self._worker.is_alive():
+        if self._worker is None or not self._worker.is_alive():
             try:
                 self._close_interval(announce=False)
             except Exception as err:  # noqa: BLE001 - shutting down: report, never raise
@@ -293,7 +306,7 @@ class AdaptNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``adapt``: init / spin / destroy_node / shutdown."""
-    return run_node(AdaptNode, NODE_NAME, args)
+    return run_node(lambda: AdaptNode(worker_thread=False), NODE_NAME, args, main_loop=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -78,7 +78,9 @@ WEIGHTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 class RegisterNode(Node):
     """Registers each scan to the previous one / a keyframe (sequential) or pairs (pair)."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, worker_thread: bool = True, **kwargs):
+        """``worker_thread=False``: the caller runs :meth:`run_worker` (main() does, in the
+        main thread, where torch's kernels run at full speed: ros/spin.py)."""
         super().__init__(NODE_NAME, **kwargs)
         self.cfg = declare_config(self)  # ConfigError: main() prints it and exits 2
         from ..registrator import Registrator  # torch/open3d: after the parameters passed
@@ -129,8 +131,11 @@ class RegisterNode(Node):
                           callback_group=control)
 
         self._stop = threading.Event()
-        self._worker = threading.Thread(target=self._work, name="register-worker", daemon=True)
-        self._worker.start()
+        self._worker = None
+        if worker_thread:
+            self._worker = threading.Thread(target=self._work, name="register-worker",
+                                            daemon=True)
+            self._worker.start()
         self.get_logger().info(
             f"mode {n.mode}, method {self.registrator.method}"
             f"{' model ' + self.registrator.model_id if self.registrator.model_id else ''}, "
@@ -195,6 +200,14 @@ class RegisterNode(Node):
                                   "bad so far)", throttle_duration_sec=LOG_THROTTLE_S)
 
     # ------------------------------------------------------------------ worker
+    def run_worker(self) -> None:
+        """The registration loop in the calling thread, until :meth:`stop_worker`."""
+        self._work()
+
+    def stop_worker(self) -> None:
+        """Ask the loop to return after the scan in progress."""
+        self._stop.set()
+
     def _work(self) -> None:
         self._handled = 0
         while not self._stop.is_set():
@@ -443,14 +456,15 @@ class RegisterNode(Node):
     def destroy_node(self) -> None:
         self._stop.set()
         self.queue.close()
-        if self._worker.is_alive():
+        if self._worker is not None and self._worker.is_alive():
             self._worker.join(timeout=30.0)
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``register``: init / spin / destroy_node / shutdown."""
-    return run_node(RegisterNode, NODE_NAME, args)
+    return run_node(lambda: RegisterNode(worker_thread=False), NODE_NAME, args,
+                    main_loop=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,31 +1,71 @@
-"""The one Jazzy `main()` shape every node of this package uses."""
+"""The one Jazzy `main()` shape every node of this package uses.
+
+A node whose heavy work is a loop (registration, training) runs that loop in the
+process's main thread and spins the executor beside it: measured on this 2-core CPU,
+torch's two-thread kernels ran 3.3x slower from a Python worker thread than from the main
+thread (describe of a KITTI scan 714 vs 214 ms; with one thread both ~255 ms; calling
+torch.set_num_threads inside the worker does not help).  ``integer-ros bench --only
+threads`` repeats the measurement.
+"""
 
 from __future__ import annotations
 
+import signal
 import sys
-from typing import Callable
+import threading
+from contextlib import contextmanager
+from typing import Callable, Protocol
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from ..errors import IntegerRosError
 
 
+class LoopNode(Protocol):
+    """A node built with ``worker_thread=False`` whose loop the caller runs."""
+
+    def run_worker(self) -> None: ...  # returns once stop_worker() was called
+
+    def stop_worker(self) -> None: ...
+
+
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
-             threads: int = 3) -> int:
-    """init / spin / destroy_node / shutdown; Ctrl-C exits 0, a config error exits 2."""
+             threads: int = 3, main_loop: bool = False) -> int:
+    """init / spin / destroy_node / shutdown; Ctrl-C exits 0, a config error exits 2.
+
+    ``main_loop``: ``make_node()`` returns a :class:`LoopNode`; its loop runs in this
+    (the main) thread and the executor spins in a background thread.  SIGINT and SIGTERM
+    then ask the loop to stop after its current item (a second signal interrupts), so a
+    scan or training step is never cut in half.
+    """
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=(
+            SignalHandlerOptions.NO if main_loop else None))
     except Exception as err:  # noqa: BLE001 - rcl argument errors: one line, no traceback
         print(f"{name}: error: bad ROS arguments: {err}", file=sys.stderr)
         return 2
     node = None
     executor = MultiThreadedExecutor(num_threads=threads)
+    stop_asked = threading.Event()
+
+    def stop() -> None:
+        stop_asked.set()
+        if node is not None:
+            node.stop_worker()
+
     try:
-        node = make_node()
-        executor.add_node(node)
-        executor.spin()
+        with _stop_on_signals(stop, enabled=main_loop):
+            node = make_node()
+            executor.add_node(node)
+            if stop_asked.is_set():  # a signal while the node was being built
+                node.stop_worker()
+            if main_loop:
+                _spin_beside(executor, node)
+            else:
+                executor.spin()
     except IntegerRosError as err:
         print(f"{name}: error: {err}", file=sys.stderr)
         return 2
@@ -43,3 +83,49 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _spin_beside(executor: MultiThreadedExecutor, node: LoopNode) -> None:
+    """The node's loop here, the executor in a daemon thread; an executor failure stops
+    the loop and is raised here."""
+    failure: list[BaseException] = []
+
+    def spin() -> None:
+        try:
+            executor.spin()
+        except ExternalShutdownException:
+            pass
+        except BaseException as err:  # noqa: BLE001 - handed to the main thread
+            failure.append(err)
+        finally:
+            node.stop_worker()
+
+    thread = threading.Thread(target=spin, name="ros-executor", daemon=True)
+    thread.start()
+    node.run_worker()
+    executor.shutdown()
+    thread.join(timeout=5.0)
+    if failure:
+        raise failure[0]
+
+
+@contextmanager
+def _stop_on_signals(stop: Callable[[], None], enabled: bool):
+    """SIGINT / SIGTERM call ``stop`` once; a second one raises KeyboardInterrupt."""
+    if not enabled or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    seen = []
+
+    def handler(signum, _frame):
+        if seen:
+            raise KeyboardInterrupt
+        seen.append(signum)
+        stop()
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
