@@ -124,6 +124,16 @@ def test_memory_section_reads_the_peak_rss_of_both_nodes(tmp_path, capsys):
     assert "peak RSS MB" in text
 
 
+def test_threads_section_times_main_and_worker_per_thread_count(tmp_path, capsys):
+    data, text = bench(tmp_path, capsys, "--sections", "threads", "--threads", "2", *QUICK)
+    rows = data["threads"]["rows"]
+    assert [r["threads"] for r in rows] == [1, 2]
+    for r in rows:
+        for caller in ("main", "worker"):
+            assert positive(r[caller]["describe"]) and positive(r[caller]["register"])
+    assert "worker" in text and "describe vs main" in text
+
+
 def test_unknown_section_is_refused():
     assert main(["bench", "--sections", "gpu-magic"]) == 2
 
