@@ -163,6 +163,10 @@ class TeacherStudentConfig:
     # real pairs rarely differ by more than a few degrees, so without it the student never
     # learns the 40-75 deg turns of intersection pairs, where FPFH wins (session-3 Table 1:
     # every [5,20) m miss had a true rotation of 42-75 deg).  0 = off (bit-identical).
+    # Tried in session 4 and not shipped: 900 more stage-2 steps from the shipped student
+    # at 90 deg (seed 1, lr 3e-4, pairs.ramp_steps 100) fixed 3 pairs turned by 65-83 deg
+    # but lost 7 mid-range pairs (rotation errors 5-18 deg) -> Table 1 mRR 55.3 vs 58.7,
+    # the [5,20) bins unchanged; validation (sim 06) 52.5 at its best snapshot vs 60.0.
     student_yaw_deg: float = 0.0
 
     def __post_init__(self) -> None:
