@@ -83,7 +83,8 @@ class GuardConfig:
     # fgc.min_inliers: below this the teacher's pose is not trusted and a pair gives no labels
     min_teacher_inliers: float = 30.0
     min_labelled: float = 0.5  # not given: share of the interval's pairs that got labels
-    # not given: mean inliers below this share of the first accepted interval's = collapse
+    # not given: mean inliers below this share of the first accepted interval's at the
+    # same frame gaps = collapse (judge() compares like gaps: far pairs have fewer inliers)
     min_inliers_vs_first: float = 0.5
 
     def __post_init__(self) -> None:
@@ -279,15 +280,37 @@ class Verdict:
     loss: float
 
 
+def gap_bucket(stat) -> int:
+    """The guard's frame-gap class of one step: 1 | 2-3 | 4-7 | 8-15 | 16-31 | ... (its
+    pair gap, else the scheduled gap; 0 when neither is known)."""
+    g = getattr(stat, "pair_gap", float("nan"))
+    if not np.isfinite(g) or g < 1:
+        g = getattr(stat, "gap", 0) or 0
+    return int(np.log2(g)) + 1 if g >= 1 else 0
+
+
+def inliers_by_gap(stats: list) -> dict[int, float]:
+    """Mean teacher inliers of the steps of each :func:`gap_bucket`."""
+    groups: dict[int, list[float]] = {}
+    for st in stats:
+        groups.setdefault(gap_bucket(st), []).append(float(st.teacher_inliers))
+    return {b: float(np.mean(v)) for b, v in groups.items()}
+
+
 def judge(stats: list, weights_finite: bool, cfg: GuardConfig,
-          reference_inliers: float | None) -> Verdict:
+          reference: dict[int, float] | None) -> Verdict:
     """Accept an interval's update unless its pseudo-label statistics collapsed.
 
     Args:
         stats: the interval's :class:`~integer_ros.train.optim.StepStats` (non-empty).
         weights_finite: every student parameter is finite.
         cfg: the floors.
-        reference_inliers: mean teacher inliers of the first accepted interval (None yet).
+        reference: mean teacher inliers per frame-gap class (:func:`gap_bucket`) of the
+            first accepted interval that trained on it (None or empty: none yet).  Far
+            pairs have fewer inliers, so the collapse check compares like gaps only: the
+            step-weighted mean of (interval / reference) over the classes both have.
+            (Session 4: against the first interval's overall mean, the gap ramp alone
+            refused every update after step 100 of a 225-step HDL-32E run.)
     """
     losses = np.array([s.loss for s in stats], dtype=np.float64)
     inl = float(np.mean([s.teacher_inliers for s in stats]))
@@ -303,9 +326,11 @@ def judge(stats: list, weights_finite: bool, cfg: GuardConfig,
                        f"{cfg.min_teacher_inliers:g}")
     if not lab >= cfg.min_labelled:
         reasons.append(f"labelled share {lab:.2f} < guard.min_labelled {cfg.min_labelled:g}")
-    if reference_inliers and inl < cfg.min_inliers_vs_first * reference_inliers:
-        reasons.append(f"mean teacher inliers {inl:.1f} < {cfg.min_inliers_vs_first:g} x "
-                       f"the first interval's {reference_inliers:.1f}")
+    ratios = [float(st.teacher_inliers) / reference[gap_bucket(st)] for st in stats
+              if reference and reference.get(gap_bucket(st), 0) > 0]
+    if ratios and not np.mean(ratios) >= cfg.min_inliers_vs_first:
+        reasons.append(f"mean teacher inliers {np.mean(ratios):.2f} x the first accepted "
+                       f"interval's at the same frame gaps < {cfg.min_inliers_vs_first:g}")
     return Verdict(not reasons, "; ".join(reasons), len(stats), inl, lab, loss)
 
 
@@ -380,7 +405,7 @@ class Adapter:
         self.last_stats = None
         self.last_verdict: Verdict | None = None
         self.rejections = self.checkpoints_written = self.steps_this_run = 0
-        self.reference_inliers: float | None = None
+        self.reference_inliers: dict[int, float] = {}  # per gap class, see judge()
         self.skipped: list[str] = []  # unreadable checkpoints passed over at start
         self._step_times: deque[float] = deque(maxlen=50)
         self.start_weights = ""  # what the run started from: a path, or "none"
@@ -403,7 +428,9 @@ class Adapter:
             except (CheckpointError, KeyError, RuntimeError, ValueError) as err:
                 self.skipped.append(f"{path.name}: {err}")
                 continue
-            self.reference_inliers = extra.get("guard_reference")
+            ref = extra.get("guard_reference")  # a float before session 4: start afresh
+            self.reference_inliers = ({int(k): float(v) for k, v in ref.items()}
+                                      if isinstance(ref, dict) else {})
             self.rejections = int(extra.get("rejections", 0))
             return ts, path, path, str(extra.get("start_weights", ""))
         if found:
@@ -506,10 +533,10 @@ class Adapter:
 
         finite = all(bool(torch.isfinite(p).all()) for p in self.ts.student.parameters())
         verdict = judge(self.interval, finite, self.cfg.guard, self.reference_inliers)
-        self.interval, self.last_verdict, path = [], verdict, None
+        interval, self.interval, self.last_verdict, path = self.interval, [], verdict, None
         if verdict.accepted:
-            if self.reference_inliers is None:
-                self.reference_inliers = verdict.teacher_inliers
+            for b, v in inliers_by_gap(interval).items():  # gap classes seen the first time
+                self.reference_inliers.setdefault(b, v)
             path = self.ts.save(self.rotation.path(self.step), extra=self._extra(verdict))
             self.accepted = path
             self.checkpoints_written += 1

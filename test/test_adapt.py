@@ -86,8 +86,9 @@ def test_gap_ramps_over_teacher_student_steps_capped_by_the_buffer():
 # --------------------------------------------------------------------------- guard
 
 class S:  # the StepStats fields the guard reads
-    def __init__(self, inliers=100.0, labelled=1.0, loss=1.0):
+    def __init__(self, inliers=100.0, labelled=1.0, loss=1.0, gap=1):
         self.teacher_inliers, self.labelled, self.loss = inliers, labelled, loss
+        self.pair_gap, self.gap = float(gap), gap
 
 
 def test_guard_accepts_healthy_and_refuses_collapsed_intervals():
@@ -99,13 +100,31 @@ def test_guard_accepts_healthy_and_refuses_collapsed_intervals():
         "non-finite weights": ([S()], False, None),
         "guard.min_teacher_inliers": ([S(10), S(20)], True, None),
         "guard.min_labelled": ([S(labelled=0.0), S(labelled=0.5)], True, None),
-        "the first interval's 200.0": ([S(90)], True, 200.0),
+        "at the same frame gaps": ([S(90)], True, {1: 200.0}),
     }
     for needle, (stats, finite, ref) in cases.items():
         v = judge(stats, finite, g, ref)
         assert not v.accepted and needle in v.reason, (needle, v)
     assert not judge([S(float("nan"))], True, g, None).accepted
     assert judge([S(0, 0)], True, GuardConfig(0, 0, 0), None).accepted  # all floors off
+
+
+def test_guard_compares_teacher_inliers_at_like_frame_gaps():
+    from integer_ros.adapt import gap_bucket, inliers_by_gap
+
+    g = GuardConfig(min_teacher_inliers=30, min_labelled=0.5, min_inliers_vs_first=0.5)
+    assert [gap_bucket(S(gap=k)) for k in (1, 2, 3, 4, 7, 8, 30)] == [1, 2, 2, 3, 3, 4, 5]
+    first = [S(360, gap=1), S(340, gap=1), S(300, gap=2)]
+    ref = inliers_by_gap(first)
+    assert ref == {1: 350.0, 2: 300.0}
+    # the ramp reached far gaps: fewer inliers there, near gaps healthy -> accepted
+    ramp = [S(340, gap=1), S(90, gap=20), S(80, gap=25), S(120, gap=12)]
+    assert judge(ramp, True, g, ref).accepted
+    # the same near gaps collapsed -> refused, whatever the far gaps do
+    collapsed = [S(100, gap=1), S(80, gap=2), S(90, gap=20)]
+    v = judge(collapsed, True, g, ref)
+    assert not v.accepted and "at the same frame gaps" in v.reason
+    assert judge(collapsed, True, g, {}).accepted  # no reference yet: no comparison
 
 
 # --------------------------------------------------------------------------- rotation
