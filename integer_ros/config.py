@@ -371,12 +371,12 @@ class RegisterNodeSection:
 class RegisterNodeConfig(RegistratorConfig):
     """Everything the register node reads: the registration config plus ``node.*``."""
 
-    # One torch thread: the node computes in its worker thread, and there torch's 2-thread
-    # kernels ran slower than one thread (measured on this 2-core CPU, real KITTI scan,
-    # Registrator in a Python thread: describe 650-690 ms at 2 threads vs 235-275 ms at 1;
-    # the main thread at 2 threads: 165 ms; index_add_ alone 1.3 vs 0.6 ms).  Set more
-    # where the node has more cores and measure.
-    model: ModelConfig = field(default_factory=lambda: ModelConfig(num_threads=1))
+    # Two torch threads, this project's cores.  The node's loop runs in the main thread
+    # (ros/spin.py): there, live on the sample bag, 29 scans, idle, median / p95 latency
+    # (player publish -> pose received) was 338 / 443 ms at 2 threads and 529 / 736 ms
+    # at 1.  From a worker thread 2 threads had been ~3x slower (session 3 default: 1).
+    # On a machine shared with training, give each process its own core (1).
+    model: ModelConfig = field(default_factory=lambda: ModelConfig(num_threads=2))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 
 
