@@ -79,10 +79,11 @@ class NodeProcess:
         text = self.log_path.read_text(errors="replace").strip().splitlines()
         return "\n".join(text[-lines:])
 
-    def stop(self, timeout: float = 30.0) -> int:
-        """SIGINT (what Ctrl-C sends), then SIGKILL after ``timeout``; the exit code."""
+    def stop(self, timeout: float = 30.0, sig: int = signal.SIGINT) -> int:
+        """SIGINT (what Ctrl-C sends; or ``sig``), then SIGKILL after ``timeout``; the
+        exit code."""
         if self.alive():
-            self.proc.send_signal(signal.SIGINT)
+            self.proc.send_signal(sig)
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:

@@ -129,6 +129,27 @@ def test_params_file_start_sensor_data_input_and_ctrl_c_exit_zero(sim_sequence, 
     assert node.stop() == 0
 
 
+def test_sigterm_finishes_the_scan_in_progress_and_exits_zero(sim_sequence, graph,
+                                                             start_node):
+    """The registration loop runs in the main thread (ros/spin.py): SIGTERM, as launch
+    and systemd send it, stops it after its scan; the pose of that scan still goes out."""
+    import signal
+
+    from sensor_msgs.msg import PointCloud2
+
+    node = start_node(merge(FAST, {"node": {"qos": "reliable"}}))
+    pub = graph.node.create_publisher(PointCloud2, "/points", reliable())
+    rec = Recorder(graph.node, lockstep=False, probe=False)
+    wait_ready(node, rec, [pub])
+    clouds, _ = read_clouds(sim_sequence)
+    for k in range(3):
+        pub.publish(cloud_to_msg(clouds[k], stamp_ns=(300 + k) * NS))
+    wait_until(lambda: len(rec.run.relative) >= 1, 60, "a relative pose", node)
+    assert node.stop(sig=signal.SIGTERM) == 0
+    log = node.log_path.read_text(errors="replace")
+    assert "Traceback" not in log, log[-2000:]
+
+
 @pytest.mark.parametrize("cmd", [
     [sys.executable, "-m", "integer_ros", "register"],
     [str(Path(sys.executable).with_name("register"))],
