@@ -12,6 +12,7 @@ from test_train_step import _run, setup  # noqa: F401  (module fixture)
 
 
 def test_followed_labels_stay_true_correspondences(setup):  # noqa: F811
+    from integer_ros.geometry import transform_points
     from integer_ros.preprocess import voxel_downsample
     from integer_ros.train import turn
     from integer_ros.train.fgc import nn_pairs, residuals
@@ -27,7 +28,7 @@ def test_followed_labels_stay_true_correspondences(setup):  # noqa: F811
     gen = torch.Generator().manual_seed(3)
     R = turn.draw_turn(gen, 180.0)
     assert R is not None and abs(np.degrees(np.arctan2(R[1, 0], R[0, 0]))) > 5
-    kp_turned = torch.from_numpy(voxel_downsample(turn.turn_points(src, R), v)[0])
+    kp_turned = torch.from_numpy(voxel_downsample(transform_points(R, src), v)[0])
     followed = turn.follow_labels(labels, kp_s, kp_turned, R, v * 3 ** 0.5)
     assert len(followed) >= 0.99 * len(labels)
     r = residuals(kp_turned, kp_t, followed, turn.turned_pose(T, R))

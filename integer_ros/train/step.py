@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from ..config import ModelConfig, resolve_device
+from ..geometry import transform_points
 from ..preprocess import voxel_downsample
 from . import distributed, motion_gate, turn
 from .config import TrainConfig
@@ -220,8 +221,8 @@ class TeacherStudentStep(Optimised):
         c, dev = self.cfg, self.device
         n = len(dense)
         turns = [turn.draw_turn(g, c.teacher_student.student_yaw_deg) for g in gens]
-        clouds = [x for d, R in zip(dense, turns)
-                  for x in (d[0] if R is None else turn.turn_points(d[0], R), d[1])]
+        clouds = [x for d, T in zip(dense, turns)
+                  for x in (d[0] if T is None else transform_points(T, d[0]), d[1])]
         if c.mds.enabled:
             clouds += [voxel_downsample(x, c.mds.voxel_size)[0] for x in clouds[:2 * n]]
         self.student.train()
@@ -232,12 +233,13 @@ class TeacherStudentStep(Optimised):
         total, reg_sum, corr_sum, sparse_sum, n_sparse = 0.0, 0.0, 0.0, 0.0, 0
         for k, res in enumerate(results):
             f_p, f_q = outs[2 * k][1], outs[2 * k + 1][1]
-            kp_p, lab_k, R = kps[2 * k], labels[k], turns[k]
-            if R is not None:  # the student's own points of the turned source
+            kp_p, lab_k, T_turn = kps[2 * k], labels[k], turns[k]
+            if T_turn is not None:  # the student's own points of the turned source
                 kp_p = torch.from_numpy(outs[2 * k][0]).to(dev)
-                lab_k = turn.follow_labels(labels[k], kps[2 * k], kp_p, R,
+                lab_k = turn.follow_labels(labels[k], kps[2 * k], kp_p, T_turn,
                                            c.data.voxel_size * 3 ** 0.5)
-                res = replace(res, T_target_source=turn.turned_pose(res.T_target_source, R))
+                res = replace(res, T_target_source=turn.turned_pose(res.T_target_source,
+                                                                    T_turn))
             reg, corr = self._abcont(f_p, f_q, kp_p, kps[2 * k + 1], lab_k, res, gens[k])
             term = reg + c.abcont.lambda_corr * corr
             reg_sum, corr_sum = reg_sum + float(reg.detach()), corr_sum + float(corr.detach())
