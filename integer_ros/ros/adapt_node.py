@@ -26,7 +26,7 @@ from std_srvs.srv import Trigger
 from ..adapt import AdaptNodeConfig
 from ..errors import CloudFormatError
 from .msgs import cloud_from_msg, diagnostic_array, diagnostic_status, stamp_to_ns
-from .spin import run_node
+from .spin import LoopNode, run_node
 from ..heap import trim_heap
 from .stats import period_alarms
 from .params import declare_config
@@ -38,7 +38,7 @@ IDLE_S = 0.1  # the worker's poll while paused or waiting for scans
 SAVE_TIMEOUT_S = 600.0  # ~/save_now waits for the step in progress (minutes on a slow CPU)
 
 
-class AdaptNode(Node):
+class AdaptNode(LoopNode, Node):
     """Buffers the scans of ``points`` and adapts the network to them in a worker thread."""
 
     def __init__(self, worker_thread: bool = True, **kwargs):
@@ -73,11 +73,7 @@ class AdaptNode(Node):
         self.create_service(Trigger, "~/save_now", self._on_save_now, callback_group=control)
         self.create_timer(n.diagnostics_period, self._publish_diagnostics, callback_group=diag)
 
-        self._worker = None
-        if worker_thread:
-            self._worker = threading.Thread(target=self._work, name="adapt-worker",
-                                            daemon=True)
-            self._worker.start()
+        self._start_worker(worker_thread, "adapt-worker")
         self._log_start()
 
     def _log_start(self) -> None:
@@ -114,14 +110,6 @@ class AdaptNode(Node):
         self.get_logger().warning(f"skipping scan: {reason}", throttle_duration_sec=LOG_THROTTLE_S)
 
     # ------------------------------------------------------------------ worker
-    def run_worker(self) -> None:
-        """The training loop in the calling thread, until :meth:`stop_worker`."""
-        self._work()
-
-    def stop_worker(self) -> None:
-        """Ask the loop to return after the step in progress."""
-        self._stop.set()
-
     def _work(self) -> None:
         a = self.adapter
         while not self._stop.is_set():
@@ -293,10 +281,7 @@ class AdaptNode(Node):
     def destroy_node(self) -> None:
         """Stop the worker after its step, then keep the steps since the last checkpoint
         (guarded; not announced: the graph may already be down)."""
-        self._stop.set()
-        if self._worker is not None and self._worker.is_alive():
-            self._worker.join(timeout=SAVE_TIMEOUT_S)
-        if self._worker is None or not self._worker.is_alive():
+        if self._join_worker(timeout=SAVE_TIMEOUT_S):
             try:
                 self._close_interval(announce=False)
             except Exception as err:  # noqa: BLE001 - shutting down: report, never raise
@@ -306,7 +291,7 @@ class AdaptNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``adapt``: init / spin / destroy_node / shutdown."""
-    return run_node(lambda: AdaptNode(worker_thread=False), NODE_NAME, args, main_loop=True)
+    return run_node(AdaptNode, NODE_NAME, args, main_loop=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -34,7 +34,7 @@ from ..odometry import KeyframePolicy, OdometryTracker, TrackStep, covariance_fr
 from .msgs import (cloud_from_msg, diagnostic_array, diagnostic_status, ns_to_stamp,
                    odometry_msg, pose_stamped_msg, relative_pose_msg, stamp_to_ns)
 from .pairing import DropOldestQueue, StampPairer
-from .spin import run_node
+from .spin import LoopNode, run_node
 from .params import current_value, declare_config
 from ..heap import trim_heap
 from .stats import RollingStats, period_alarms
@@ -75,7 +75,7 @@ WEIGHTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          durability=DurabilityPolicy.VOLATILE)
 
 
-class RegisterNode(Node):
+class RegisterNode(LoopNode, Node):
     """Registers each scan to the previous one / a keyframe (sequential) or pairs (pair)."""
 
     def __init__(self, worker_thread: bool = True, **kwargs):
@@ -131,11 +131,7 @@ class RegisterNode(Node):
                           callback_group=control)
 
         self._stop = threading.Event()
-        self._worker = None
-        if worker_thread:
-            self._worker = threading.Thread(target=self._work, name="register-worker",
-                                            daemon=True)
-            self._worker.start()
+        self._start_worker(worker_thread, "register-worker")
         self.get_logger().info(
             f"mode {n.mode}, method {self.registrator.method}"
             f"{' model ' + self.registrator.model_id if self.registrator.model_id else ''}, "
@@ -200,14 +196,6 @@ class RegisterNode(Node):
                                   "bad so far)", throttle_duration_sec=LOG_THROTTLE_S)
 
     # ------------------------------------------------------------------ worker
-    def run_worker(self) -> None:
-        """The registration loop in the calling thread, until :meth:`stop_worker`."""
-        self._work()
-
-    def stop_worker(self) -> None:
-        """Ask the loop to return after the scan in progress."""
-        self._stop.set()
-
     def _work(self) -> None:
         self._handled = 0
         while not self._stop.is_set():
@@ -454,17 +442,14 @@ class RegisterNode(Node):
 
     # ------------------------------------------------------------------ shutdown
     def destroy_node(self) -> None:
-        self._stop.set()
         self.queue.close()
-        if self._worker is not None and self._worker.is_alive():
-            self._worker.join(timeout=30.0)
+        self._join_worker(timeout=30.0)
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``register``: init / spin / destroy_node / shutdown."""
-    return run_node(lambda: RegisterNode(worker_thread=False), NODE_NAME, args,
-                    main_loop=True)
+    return run_node(RegisterNode, NODE_NAME, args, main_loop=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

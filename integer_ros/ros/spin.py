@@ -4,8 +4,8 @@ A node whose heavy work is a loop (registration, training) runs that loop in the
 process's main thread and spins the executor beside it: measured on this 2-core CPU,
 torch's two-thread kernels ran 3.3x slower from a Python worker thread than from the main
 thread (describe of a KITTI scan 714 vs 214 ms; with one thread both ~255 ms; calling
-torch.set_num_threads inside the worker does not help).  ``integer-ros bench --only
-threads`` repeats the measurement.
+torch.set_num_threads inside the worker does not help).  ``integer-ros bench
+--sections threads`` repeats the measurement.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import signal
 import sys
 import threading
 from contextlib import contextmanager
-from typing import Callable, Protocol
+from typing import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
@@ -24,20 +24,45 @@ from rclpy.signals import SignalHandlerOptions
 from ..errors import IntegerRosError
 
 
-class LoopNode(Protocol):
-    """A node built with ``worker_thread=False`` whose loop the caller runs."""
+class LoopNode:
+    """Mixin of a node whose heavy work is ``self._work()``, a loop that returns once
+    ``self._stop`` is set: the loop runs in its own thread (composition, tests) or, with
+    ``worker_thread=False``, in the caller's (:func:`run_node` with ``main_loop``)."""
 
-    def run_worker(self) -> None: ...  # returns once stop_worker() was called
+    _stop: threading.Event
+    _worker: threading.Thread | None = None
 
-    def stop_worker(self) -> None: ...
+    def _work(self) -> None:  # pragma: no cover - every node defines it
+        raise NotImplementedError
+
+    def _start_worker(self, worker_thread: bool, name: str) -> None:
+        self._worker = None
+        if worker_thread:
+            self._worker = threading.Thread(target=self._work, name=name, daemon=True)
+            self._worker.start()
+
+    def run_worker(self) -> None:
+        """The loop in the calling thread, until :meth:`stop_worker`."""
+        self._work()
+
+    def stop_worker(self) -> None:
+        """Ask the loop to return after the item (scan, step) in progress."""
+        self._stop.set()
+
+    def _join_worker(self, timeout: float) -> bool:
+        """Stop the loop and wait for its thread; True once no loop runs any more."""
+        self._stop.set()
+        if self._worker is not None and self._worker.is_alive():
+            self._worker.join(timeout=timeout)
+        return self._worker is None or not self._worker.is_alive()
 
 
-def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
+def run_node(make_node: Callable[..., Node], name: str, args: list[str] | None = None,
              threads: int = 3, main_loop: bool = False) -> int:
     """init / spin / destroy_node / shutdown; Ctrl-C exits 0, a config error exits 2.
 
-    ``main_loop``: ``make_node()`` returns a :class:`LoopNode`; its loop runs in this
-    (the main) thread and the executor spins in a background thread.  SIGINT and SIGTERM
+    ``main_loop``: ``make_node(worker_thread=False)`` builds a :class:`LoopNode`; its loop
+    runs in this (the main) thread and the executor spins in a background thread.  SIGINT and SIGTERM
     then ask the loop to stop after its current item (a second signal interrupts), so a
     scan or training step is never cut in half.
     """
@@ -58,7 +83,7 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
 
     try:
         with _stop_on_signals(stop, enabled=main_loop):
-            node = make_node()
+            node = make_node(worker_thread=False) if main_loop else make_node()
             executor.add_node(node)
             if stop_asked.is_set():  # a signal while the node was being built
                 node.stop_worker()
