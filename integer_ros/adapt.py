@@ -283,9 +283,7 @@ class Verdict:
 def gap_bucket(stat) -> int:
     """The guard's frame-gap class of one step: 1 | 2-3 | 4-7 | 8-15 | 16-31 | ... (its
     pair gap, else the scheduled gap; 0 when neither is known)."""
-    g = getattr(stat, "pair_gap", float("nan"))
-    if not np.isfinite(g) or g < 1:
-        g = getattr(stat, "gap", 0) or 0
+    g = stat.pair_gap if np.isfinite(stat.pair_gap) and stat.pair_gap >= 1 else stat.gap
     return int(np.log2(g)) + 1 if g >= 1 else 0
 
 
@@ -326,8 +324,9 @@ def judge(stats: list, weights_finite: bool, cfg: GuardConfig,
                        f"{cfg.min_teacher_inliers:g}")
     if not lab >= cfg.min_labelled:
         reasons.append(f"labelled share {lab:.2f} < guard.min_labelled {cfg.min_labelled:g}")
-    ratios = [float(st.teacher_inliers) / reference[gap_bucket(st)] for st in stats
-              if reference and reference.get(gap_bucket(st), 0) > 0]
+    ref = reference or {}
+    ratios = [float(st.teacher_inliers) / ref[b] for st in stats
+              if ref.get(b := gap_bucket(st), 0) > 0]
     if ratios and not np.mean(ratios) >= cfg.min_inliers_vs_first:
         reasons.append(f"mean teacher inliers {np.mean(ratios):.2f} x the first accepted "
                        f"interval's at the same frame gaps < {cfg.min_inliers_vs_first:g}")
