@@ -4,7 +4,7 @@ The node hands every arriving scan to :meth:`Adapter.add_scan` and lets one work
 thread call :meth:`Adapter.train_step` and :meth:`Adapter.close_interval`::
 
     scan -> range crop + voxel thinning -> ScanBuffer (max scans, max MiB; oldest out)
-    step s: gap = frame_gap(s) -> pairs from the buffer -> TeacherStudentStep.step
+    step s: gap = ramp_gap(s) -> pairs from the buffer -> TeacherStudentStep.step
     every adapt.checkpoint_every steps: guard(interval stats)
         passes -> adapt-<step>.pt written atomically (keep the last K), announced
         fails  -> counted; training rolls back to the last accepted checkpoint
@@ -33,7 +33,7 @@ from .preprocess import prepare_points, voxel_downsample
 from .train.config import (ABContConfig, FGCConfig, FramesConfig, LogConfig, MDSConfig,
                            MotionGateConfig, PairsConfig, PBSAConfig, RegLossConfig, STIConfig,
                            TeacherStudentConfig, TrainConfig)
-from .train.data import draw_gaps, frame_gap, pair_starts, step_rng
+from .train.data import draw_gaps, pair_starts, ramp_gap, step_rng
 
 ADAPT_STREAM = 22  # rng stream of the buffer's pair picks (data.py: 1, 2; step.py: 12)
 PREFIX, SUFFIX = "adapt-", ".pt"
@@ -261,9 +261,7 @@ def _run_lengths(values: list[int]) -> list[int]:
 def scheduled_gap(step: int, cfg: AdaptNodeConfig, max_gap: int) -> int:
     """EYOC's progressive gap at ``step`` (ramp over pairs.ramp_steps, or over
     teacher_student.steps when 0), capped by what the buffer holds."""
-    p = cfg.pairs
-    ramp = p.ramp_steps or cfg.teacher_student.steps
-    return min(frame_gap(step, ramp, p.gap_min, p.gap_max), max_gap)
+    return min(ramp_gap(step, cfg.teacher_student.steps, cfg.pairs), max_gap)
 
 
 # --------------------------------------------------------------------------- guard

@@ -219,6 +219,12 @@ def frame_gap(step: int, total_steps: int, gap_min: int, gap_max: int) -> int:
     return int(round(gap_min + frac * (gap_max - gap_min)))
 
 
+def ramp_gap(step: int, total_steps: int, cfg: PairsConfig) -> int:
+    """:func:`frame_gap` over ``cfg.ramp_steps``, or over ``total_steps`` when that is 0
+    (the offline schedule and the adapt node both ramp through here)."""
+    return frame_gap(step, cfg.ramp_steps or total_steps, cfg.gap_min, cfg.gap_max)
+
+
 def pair_starts(length: int, gap: int, stride: int) -> np.ndarray:
     """Frames where a pair of this gap may start: every ``stride``-th, target in range."""
     return np.arange(0, max(0, length - gap), stride)
@@ -254,9 +260,7 @@ class PairSchedule:
 
     def gap(self, step: int) -> int:
         """The frame gap at ``step``, shortened to what the longest sequence allows."""
-        c = self.cfg
-        ramp = c.ramp_steps or self.total
-        return min(frame_gap(step, ramp, c.gap_min, c.gap_max), max(self.lengths) - 1)
+        return min(ramp_gap(step, self.total, self.cfg), max(self.lengths) - 1)
 
     def pairs(self, step: int) -> list[tuple[int, int, int]]:
         """``batch_size`` pairs ``(sequence, source frame, target frame)`` for ``step``.
