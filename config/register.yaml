@@ -18,7 +18,7 @@ register:
       conv1_kernel_size: 5
       bn_momentum: 0.05
       device: cpu
-      num_threads: 2            # the main-thread loop; 1 beside training (integer_ros/config.py)
+      num_threads: 1            # 2 is faster where a core is left for callbacks (integer_ros/config.py)
     matching:
       num_samples: 5000
       mode: one_way

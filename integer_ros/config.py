@@ -371,12 +371,14 @@ class RegisterNodeSection:
 class RegisterNodeConfig(RegistratorConfig):
     """Everything the register node reads: the registration config plus ``node.*``."""
 
-    # Two torch threads, this project's cores.  The node's loop runs in the main thread
-    # (ros/spin.py): there, live on the sample bag, 29 scans, idle, median / p95 latency
-    # (player publish -> pose received) was 338 / 443 ms at 2 threads and 529 / 736 ms
-    # at 1.  From a worker thread 2 threads had been ~3x slower (session 3 default: 1).
-    # On a machine shared with training, give each process its own core (1).
-    model: ModelConfig = field(default_factory=lambda: ModelConfig(num_threads=2))
+    # One torch thread.  The loop runs in the main thread (ros/spin.py); live on the
+    # sample bag, 29 scans, idle, median / p95 latency (player publish -> pose received)
+    # was 338 / 443 ms at 2 threads and 529 / 736 ms at 1.  But on 2 cores two torch
+    # threads starve the executor's callback threads: in the live-eval test (FPFH path)
+    # the DDS-to-callback overhead reached a median of 131 ms (p95 up to 507) at 2 against
+    # ~5 (p95 100-163) at 1, and CI failed on it once.  Set 2 where the node has a
+    # core to spare for its callbacks, or more cores.
+    model: ModelConfig = field(default_factory=lambda: ModelConfig(num_threads=1))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 
 
