@@ -228,7 +228,9 @@ class AdaptNode(LoopNode, Node):
         else:
             parts = ["training"]
         level = DiagnosticStatus.OK
-        if period["rejections"]:
+        # refused in this period, or the newest interval was refused: the node trains on
+        # from old weights until an interval passes (a step can outlast a period)
+        if period["rejections"] or (a.last_verdict is not None and not a.last_verdict.accepted):
             level = DiagnosticStatus.WARN
             parts.append(f"update refused ({self._last_rejection})")
         level = period_alarms(period, level, parts, "training steps", DiagnosticStatus.WARN,
