@@ -55,6 +55,10 @@ register:
       icp_refine: false
       icp_threshold: 0.6
       seed: 0
+      yaw_priors_deg: []
+      yaw_retry_below_overlap: 0.5
+      yaw_switch_margin: 0.05
+      overlap_height: 0.7
     node:
       mode: sequential
       keyframe_distance: 0.0

@@ -139,7 +139,9 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--pose-topic", default="/gt/pose")
     p.add_argument("--compare", metavar="M1,M2", default="",
                    help="score several methods on the same pairs, e.g. learned,fpfh,fpfh-ransac;"
-                        " learned@PATH adds a row for the weights in PATH")
+                        " learned@PATH adds a row for the weights in PATH; learned+yaw (or"
+                        " learned+yaw@PATH) a row with yaw priors (registration.yaw_priors_deg,"
+                        " 60..300 deg when unset)")
     p.add_argument("--live", action="store_true",
                    help="score through a running register node fed by the player")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

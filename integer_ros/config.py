@@ -113,6 +113,13 @@ class RegistrationConfig:
     icp_refine: bool = False  # the paper's protocol has no ICP
     icp_threshold: float = 0.6
     seed: int = 0  # sampling seed: results are deterministic for a seed
+    # not in the paper (yaw_priors.py): source turns (deg) tried when a learned result
+    # overlaps less above-ground structure than yaw_retry_below_overlap (overlap.py); each
+    # costs one more backbone pass. Empty: off (consecutive scans at 10 Hz turn little).
+    yaw_priors_deg: tuple[float, ...] = ()
+    yaw_retry_below_overlap: float = 0.5  # val sim 07: right poses 0.35-0.88, wrong <= 0.28
+    yaw_switch_margin: float = 0.05  # a turned result needs this much more overlap
+    overlap_height: float = 0.7  # m above the ground level that counts as structure
 
 
 @dataclass
@@ -329,6 +336,8 @@ def validate(cfg: Any) -> None:
         _check(cfg.min_inliers >= 3, "registration.min_inliers must be >= 3")
         _check(0.0 <= cfg.min_constraint_ratio <= 1.0,
                "registration.min_constraint_ratio must be in [0, 1]")
+        _check(0.0 <= cfg.yaw_retry_below_overlap <= 1.0 and cfg.yaw_switch_margin >= 0.0,
+               "registration: need 0 <= yaw_retry_below_overlap <= 1, yaw_switch_margin >= 0")
 
 
 def resolve_device(name: str) -> "Any":

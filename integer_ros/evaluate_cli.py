@@ -97,34 +97,59 @@ def score_checkpoints(checkpoints: dict[str, Path], bags: list[Path], max_pairs:
 ROW_NAMES = {"learned": "learned+sc2pcr", "fpfh": "fpfh+sc2pcr", "fpfh-ransac": "fpfh+ransac"}
 
 
-def parse_methods(text: str) -> list[tuple[str, str | None]]:
-    """``--compare`` entries: ``METHOD`` or ``learned@WEIGHTS`` (one row per weights file).
+YAW = "+yaw"  # suffix of a learned row with yaw priors (yaw_priors.py)
+
+
+def parse_methods(text: str) -> list[tuple[str, str | None, bool]]:
+    """``--compare`` entries: ``METHOD`` or ``learned@WEIGHTS`` (one row per weights file);
+    ``learned+yaw`` (or ``learned+yaw@WEIGHTS``) is the learned row with yaw priors.
 
     Returns:
-        (method, weights path or None) per entry, in order.
+        (method, weights path or None, yaw priors on) per entry, in order.
     """
     entries = []
     for item in (m.strip() for m in (text or "").split(",")):
         if not item:
             continue
         method, _, weights = item.partition("@")
+        yaw = method == "learned" + YAW
+        method = "learned" if yaw else method
         if method not in ROW_NAMES:
             raise ConfigError(f"--compare: unknown method '{method}'; use "
-                              f"{', '.join(ROW_NAMES)} (learned@WEIGHTS for a given checkpoint)")
+                              f"{', '.join(ROW_NAMES)} (learned@WEIGHTS for a given checkpoint, "
+                              f"learned{YAW} with yaw priors)")
         if weights and method != "learned":
             raise ConfigError(f"--compare: '{item}': only learned takes @WEIGHTS")
-        entries.append((method, weights or None))
+        entries.append((method, weights or None, yaw))
     return entries
 
 
-def row_name(requested: str, reg, weights: str | None = None) -> str:
+def row_name(requested: str, reg, weights: str | None = None, yaw: bool = False) -> str:
     """Table row name; says so when the learned path fell back to FPFH (no weights)."""
     if requested == "learned" and reg.method != "learned":
         return "fpfh+sc2pcr (no weights)"
+    name = ROW_NAMES[requested] + (YAW if yaw else "")
     if weights:
         path = Path(weights)
-        return f"{ROW_NAMES[requested]} [{path.parent.name}/{path.stem}]"
-    return ROW_NAMES[requested]
+        return f"{name} [{path.parent.name}/{path.stem}]"
+    return name
+
+
+def _method_config(cfg: RegistratorConfig, method: str, weights: str | None,
+                   yaw: bool) -> RegistratorConfig:
+    """The config of one ``--compare`` row: its method, weights and yaw priors."""
+    import dataclasses
+
+    from .yaw_priors import DEFAULT_PRIORS_DEG
+
+    reg = dataclasses.replace(cfg.registration, method=method)
+    if yaw and not reg.yaw_priors_deg:
+        reg = dataclasses.replace(reg, yaw_priors_deg=DEFAULT_PRIORS_DEG)
+    mcfg = dataclasses.replace(cfg, registration=reg)
+    if weights:
+        mcfg = dataclasses.replace(mcfg, model=dataclasses.replace(mcfg.model,
+                                                                   checkpoint=weights))
+    return mcfg
 
 
 def _bags(args: argparse.Namespace) -> list[Path]:
@@ -135,8 +160,6 @@ def _bags(args: argparse.Namespace) -> list[Path]:
 def run_evaluate(args: argparse.Namespace, cfg: RegistratorConfig) -> int:
     """Offline evaluation of one or more bags (their pairs pooled, as the paper pools
     KITTI 08-10); ``--compare a,b`` scores several methods on the same pairs."""
-    import dataclasses
-
     from .registrator import Registrator
     from .results import make_results_dir, save_config
 
@@ -149,7 +172,8 @@ def run_evaluate(args: argparse.Namespace, cfg: RegistratorConfig) -> int:
 
         args.bag = bags[0]
         return run_live_evaluate(args, cfg, edges)
-    methods = parse_methods(getattr(args, "compare", None)) or [(cfg.registration.method, None)]
+    methods = (parse_methods(getattr(args, "compare", None))
+               or [(cfg.registration.method, None, False)])
     sequences = []
     for bag in bags:
         clouds, T_world, _stamps = load_sequence(bag, args.points_topic, args.pose_topic)
@@ -160,20 +184,15 @@ def run_evaluate(args: argparse.Namespace, cfg: RegistratorConfig) -> int:
     out = make_results_dir(args.out, "evaluate")
     save_config(out, to_dict(cfg))
     rows, meta = [], []
-    for method, weights in methods:
-        mcfg = dataclasses.replace(cfg, registration=dataclasses.replace(
-            cfg.registration, method=method))
-        if weights:
-            mcfg = dataclasses.replace(mcfg, model=dataclasses.replace(mcfg.model,
-                                                                       checkpoint=weights))
-        reg = Registrator(mcfg)
-        name = row_name(method, reg, weights)
+    for method, weights, yaw in methods:
+        reg = Registrator(_method_config(cfg, method, weights, yaw))
+        name = row_name(method, reg, weights, yaw)
         outcomes = []
         for _bag, clouds, _T, pairs in sequences:
             outcomes += evaluate_pairs(reg, clouds, pairs, progress=not args.quiet)
         rows.append((name, summarize(outcomes, edges)))
         meta.append({"method": name, "model_id": reg.model_id, "weights": weights})
-        tag = f"{len(rows)}_{method}" if len(methods) > 1 else ""
+        tag = f"{len(rows)}_{method}{'-yaw' if yaw else ''}" if len(methods) > 1 else ""
         write_outcomes_csv(out / (f"pairs_{tag}.csv" if tag else "pairs.csv"), outcomes)
     print(format_table(rows))
     summary = rows[0][1] if len(rows) == 1 else {"rows": {n: s for n, s in rows}}

@@ -6,8 +6,11 @@ Steps for one pair (each a small core module):
      then a seeded sample of ``matching.num_samples`` keypoints
   3. match sampled features one-way / mutual / top-k    (matching.py)
   4. SC2-PCR on the correspondences                      (sc2pcr.py), or Open3D RANSAC
-  5. optional point-to-plane ICP (off: the paper's protocol has none)
-  6. converged = enough inliers on a scene that constrains every direction
+  5. optional yaw priors: when the learned result overlaps little above-ground structure
+     (overlap.py), the source is turned by each configured yaw, described again and
+     registered; the largest overlap wins (yaw_priors.py)
+  6. optional point-to-plane ICP (off: the paper's protocol has none)
+  7. converged = enough inliers on a scene that constrains every direction
      (degeneracy.py); a failure is a result, never an exception.
 
 Scan descriptions (:class:`ScanFeatures`) are reusable: the node describes each scan once
@@ -53,6 +56,8 @@ class RegistrationResult:
     method: str
     model_id: str = ""
     timings_ms: dict[str, float] = field(default_factory=dict)
+    yaw_prior_deg: float = 0.0  # the source turn that gave this result (0: none)
+    overlap: float = float("nan")  # above-ground overlap (overlap.py); computed with yaw priors
 
     def to_dict(self) -> dict:
         return {
@@ -64,6 +69,8 @@ class RegistrationResult:
             "method": self.method,
             "model_id": self.model_id,
             "timings_ms": self.timings_ms,
+            "yaw_prior_deg": self.yaw_prior_deg,
+            "overlap": self.overlap,
         }
 
 
@@ -125,7 +132,11 @@ class Registrator:
         t0 = time.perf_counter()
         pts = prepare_points(points, c.data.min_range, c.data.max_range, c.data.max_points,
                              seed=c.registration.seed)
-        timings = {"preprocess": _ms(t0)}
+        return self._describe_prepared(pts, {"preprocess": _ms(t0)})
+
+    def _describe_prepared(self, pts: np.ndarray, timings: dict[str, float],
+                           constraint: float | None = None) -> ScanFeatures:
+        c = self.cfg
         t0 = time.perf_counter()
         with self._lock:
             model, model_id, method = self.model, self.model_id, self.method
@@ -140,16 +151,17 @@ class Registrator:
             kp, feats = compute_fpfh(pts, c.fpfh)
             kind, model_id = "fpfh", ""
         timings["features"] = _ms(t0)
-        t0 = time.perf_counter()
-        from .degeneracy import constraint_ratio
+        if constraint is None:
+            t0 = time.perf_counter()
+            from .degeneracy import constraint_ratio
 
-        ratio = constraint_ratio(kp, radius=3.0 * c.data.voxel_size)
-        timings["degeneracy"] = _ms(t0)
+            constraint = constraint_ratio(kp, radius=3.0 * c.data.voxel_size)
+            timings["degeneracy"] = _ms(t0)
         rng = np.random.default_rng(c.registration.seed)
         n = len(kp)
         sample = (np.arange(n) if n <= c.matching.num_samples
                   else np.sort(rng.choice(n, c.matching.num_samples, replace=False)))
-        return ScanFeatures(pts, kp, feats, sample, kind, model_id, timings, ratio)
+        return ScanFeatures(pts, kp, feats, sample, kind, model_id, timings, constraint)
 
     def is_current(self, scan: ScanFeatures) -> bool:
         """False when the scan was described with other weights than the loaded ones."""
@@ -164,7 +176,38 @@ class Registrator:
         return self.register_features(self.describe(source), self.describe(target))
 
     def register_features(self, source: ScanFeatures, target: ScanFeatures) -> RegistrationResult:
-        """Register two described scans (see :meth:`describe`)."""
+        """Register two described scans (see :meth:`describe`).
+
+        With ``registration.yaw_priors_deg`` set, a learned result whose above-ground
+        overlap is below ``registration.yaw_retry_below_overlap`` is retried with the
+        source turned by each prior (yaw_priors.py); the largest overlap wins.
+        """
+        result = self._register_once(source, target)
+        r = self.cfg.registration
+        if not r.yaw_priors_deg or source.kind != "learned":
+            return result
+        from .overlap import overlap
+        from .yaw_priors import search_yaw_priors
+
+        def score(T: np.ndarray) -> float:
+            return overlap(source.keypoints, target.keypoints, T,
+                           self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
+
+        t0 = time.perf_counter()
+        result.overlap = score(result.T_target_source)
+        result.timings_ms["overlap"] = _ms(t0)
+        result.timings_ms["total"] += result.timings_ms["overlap"]
+        if result.overlap >= r.yaw_retry_below_overlap:
+            return result
+
+        def attempt(yaw_deg: float, R: np.ndarray) -> RegistrationResult:
+            turned = self._describe_prepared(source.points @ R.T.astype(np.float32), {},
+                                             constraint=source.constraint_ratio)
+            return self._register_once(turned, target)
+
+        return search_yaw_priors(result, r.yaw_priors_deg, attempt, score, r.yaw_switch_margin)
+
+    def _register_once(self, source: ScanFeatures, target: ScanFeatures) -> RegistrationResult:
         if source.kind != target.kind:
             raise ValueError("source and target were described by different methods")
         timings = {"features_source": source.timings_ms.get("features", 0.0),

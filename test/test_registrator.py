@@ -76,3 +76,57 @@ def test_learned_path_runs_and_reload_keeps_weights_on_a_corrupt_file(
     with pytest.raises(CheckpointError):
         reg.load_weights(bad)
     assert reg.model_id == old_id and reg.is_current(scan)
+
+
+def plain_overlap(reg, src, tgt, res):
+    from integer_ros.overlap import overlap
+
+    return overlap(reg.describe(src).keypoints, reg.describe(tgt).keypoints,
+                   res.T_target_source, 0.6)
+
+
+def test_overlap_tells_the_right_pose_from_a_turned_one(sim_pair):
+    from integer_ros.overlap import above_ground, overlap
+    from integer_ros.yaw_priors import yaw_matrix
+
+    src, tgt, T_gt = sim_pair
+    wrong = T_gt.copy()
+    wrong[:3, :3] = yaw_matrix(60.0) @ T_gt[:3, :3]
+    assert overlap(src, tgt, T_gt, 0.6) > 0.6
+    assert overlap(src, tgt, wrong, 0.6) < 0.3
+    assert 0.2 < above_ground(src, 0.7).mean() < 0.9  # the road is not counted
+    assert overlap(src[:0], tgt, T_gt, 0.6) == 0.0
+
+
+def test_yaw_priors_register_a_pair_the_student_fails_turned_by_120_deg(sim_pair):
+    """The shipped student is not rotation invariant: a source turned by 120 deg fails
+    alone and is registered once the yaw priors turn it back (yaw_priors.py)."""
+    from integer_ros.yaw_priors import yaw_matrix
+
+    src, tgt, T_gt = sim_pair
+    R = yaw_matrix(120.0)
+    src_turned = (src @ R.T).astype(np.float32)
+    T_turned = np.eye(4)
+    T_turned[:3, :3] = R
+    T_gt_turned = T_gt @ invert(T_turned)  # T_target_turnedsource
+    plain = Registrator(small_cfg()).register(src_turned, tgt)
+    rre0, _ = transform_errors(plain.T_target_source, T_gt_turned)
+    assert rre0 > 10.0 and plain.yaw_prior_deg == 0.0, rre0
+    reg = Registrator(small_cfg("registration.yaw_priors_deg=[120, 240, 360]"))
+    result = reg.register(src_turned, tgt)
+    rre, rte = transform_errors(result.T_target_source, T_gt_turned)
+    assert result.yaw_prior_deg == 240.0, result
+    assert result.overlap > plain_overlap(reg, src_turned, tgt, plain) + 0.05
+    assert rre < 1.0 and rte < 0.3, (rre, rte)
+    assert result.timings_ms["yaw_priors"] > 0
+    assert result.timings_ms["total"] >= result.timings_ms["yaw_priors"]
+
+
+def test_yaw_priors_leave_a_confident_result_alone(sim_pair):
+    src, tgt, T_gt = sim_pair
+    reg = Registrator(small_cfg("registration.yaw_priors_deg=[180]"))
+    result = reg.register(src, tgt)
+    rre, rte = transform_errors(result.T_target_source, T_gt)
+    assert result.converged and rre < 1.0 and rte < 0.3, (rre, rte)
+    assert result.overlap >= 0.5 and "overlap" in result.timings_ms
+    assert result.yaw_prior_deg == 0.0 and "yaw_priors" not in result.timings_ms

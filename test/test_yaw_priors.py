@@ -1,0 +1,60 @@
+"""yaw_priors.py: pose composition and the switch rule (pure; the end-to-end check with
+the shipped student is in test_registrator.py)."""
+
+import numpy as np
+import pytest
+
+from integer_ros.geometry import transform_errors
+from integer_ros.registrator import RegistrationResult
+from integer_ros.yaw_priors import search_yaw_priors, yaw_matrix
+
+
+def result(inliers, T=None, overlap=float("nan")):
+    r = RegistrationResult(np.eye(4) if T is None else T, inliers >= 50, inliers,
+                           inliers / 1000, 1000, "learned+sc2pcr", timings_ms={"total": 10.0})
+    r.overlap = overlap
+    return r
+
+
+def test_yaw_matrix_turns_x_onto_y():
+    assert np.allclose(yaw_matrix(90.0) @ [1.0, 0, 0], [0, 1.0, 0])
+    assert np.allclose(yaw_matrix(30.0) @ yaw_matrix(-30.0), np.eye(3))
+
+
+def test_turned_pose_is_composed_back_onto_the_unturned_source():
+    # truth: target = Rz(70) source + t. The attempt at prior 60 sees a residual of 10 deg.
+    T_gt = np.eye(4)
+    T_gt[:3, :3], T_gt[:3, 3] = yaw_matrix(70.0), [3.0, -1.0, 0.2]
+
+    def attempt(yaw, R):
+        T_turned = np.eye(4)
+        T_turned[:3, :3] = R
+        return result(40, T_gt @ np.linalg.inv(T_turned) if yaw == 60.0 else np.eye(4))
+
+    def score(T):  # overlap falls with the pose error, as a real scene's does
+        rre, rte = transform_errors(T, T_gt)
+        return float(np.exp(-rre / 10.0 - rte))
+
+    best = search_yaw_priors(result(30, overlap=0.1), [60, 120, 0, 420], attempt, score)
+    rre, rte = transform_errors(best.T_target_source, T_gt)
+    assert best.yaw_prior_deg == 60.0 and rre < 1e-6 and rte < 1e-9
+    assert best.overlap == pytest.approx(1.0)
+    assert best.timings_ms["total"] == pytest.approx(10.0 + best.timings_ms["yaw_priors"])
+
+
+def test_a_turned_result_needs_the_margin_and_is_chosen_by_overlap_not_inliers():
+    tried = []
+    overlaps = {180.0: 0.34, 90.0: 0.30}
+
+    def attempt(yaw, R):
+        tried.append(yaw)
+        return result(500 if yaw == 90.0 else 20, T=np.diag([1.0, 1.0, 1.0, yaw]))
+
+    def score(T):
+        return overlaps[float(T[3, 3])]
+
+    first = result(40, overlap=0.30)
+    assert search_yaw_priors(first, [180, 540, 90], attempt, score, margin=0.05) is first
+    assert tried == [180.0, 90.0]  # 540 = 180: tried once
+    best = search_yaw_priors(result(40, overlap=0.28), [90, 180], attempt, score, margin=0.05)
+    assert best.yaw_prior_deg == 180.0 and best.num_inliers == 20  # fewer inliers, more overlap
