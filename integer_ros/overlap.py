@@ -3,7 +3,7 @@
 A wrong pose between two street scans still aligns the road surface, so neither the
 SC2-PCR inlier count nor an overlap over all points tells it from a right one well (a
 wrong yaw finds 30-80 inliers on road structure).  Walls, poles and trees only overlap
-under the right pose.  On the validation sequences (sim 07, 89 pairs, 540 poses from the
+under the right pose.  On validation sequence sim 07 (89 pairs, 534 poses from the
 student with and without yaw priors) every right pose overlapped 0.35-0.88 of the
 source's above-ground keypoints within 0.6 m, every wrong one at most 0.28.
 
