@@ -32,8 +32,11 @@ def test_live_evaluation_matches_offline_on_the_consecutive_pairs(sim_bag, groun
     latency = json.loads((res / "latency.json").read_text())
     assert latency["scans"] == FRAMES - 1 and latency["end_to_end_ms_median"] > 0
     assert latency["transfer_ms_median"] < latency["end_to_end_ms_median"]
-    # per scan, the node's own timing (~/timing) accounts for nearly all of the latency
-    assert 0 <= latency["graph_overhead_ms_median"] < latency["node_total_ms_median"]
+    # the node's own timing (~/timing) fits inside the latency measured through the graph;
+    # how small the overhead is belongs to `integer-ros bench` (CI load once made it
+    # 144 ms against 127 ms of node time; idle here it is 5-19 ms)
+    assert 0 <= latency["graph_overhead_ms_median"]
+    assert latency["node_total_ms_median"] <= latency["end_to_end_ms_median"]
     assert latency["describe_ms_median"] > 0 and latency["register_ms_median"] > 0
 
     # the recorded poses are a readable MCAP bag
