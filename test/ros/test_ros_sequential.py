@@ -36,7 +36,10 @@ def test_replayed_bag_gives_relative_poses_and_odometry_matching_ground_truth(
          "--quiet"], env=ros_env, capture_output=True, text=True, timeout=120)
     assert player.returncode == 0, player.stderr
     run = rec.run
-    wait_until(lambda: len(run.relative) >= FRAMES - 1, 120, "20 relative poses", node)
+    # relative poses and odometry are two topics: one may arrive after the other (CI once
+    # asserted with 20 of 21 odometry messages in)
+    wait_until(lambda: len(run.relative) >= FRAMES - 1 and len(run.odometry) >= FRAMES, 120,
+               "20 relative poses and 21 odometry messages", node)
 
     stamps, T_world = ground_truth
     index = {int(s): i for i, s in enumerate(stamps)}
