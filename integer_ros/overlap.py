@@ -12,7 +12,11 @@ Pure numpy + Open3D (its KD-tree); no rclpy.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+
+from .geometry import transform_points
 
 
 def above_ground(points: np.ndarray, height: float) -> np.ndarray:
@@ -27,30 +31,42 @@ def above_ground(points: np.ndarray, height: float) -> np.ndarray:
     return points[:, 2] > ground + height
 
 
-def overlap(source: np.ndarray, target: np.ndarray, T_target_source: np.ndarray,
-            radius: float, height: float = 0.7) -> float:
-    """Share of the source's above-ground points within ``radius`` of a target point.
+def overlap_scorer(source: np.ndarray, target: np.ndarray, radius: float,
+                   height: float = 0.7) -> Callable[[np.ndarray], float]:
+    """``score(T_target_source)``: share of the source's above-ground points within
+    ``radius`` of a target point under that pose.
+
+    The above-ground selection and the target cloud are built once per pair, so scoring
+    several candidate poses (yaw_priors.py) repeats only the transform and the query.
 
     Args:
         source, target: ``(N, 3)`` / ``(M, 3)`` points (keypoints: one per voxel).
-        T_target_source: ``(4, 4)`` candidate pose.
         radius: match distance (m), e.g. SC2-PCR's inlier threshold.
         height: above-ground margin (m), see :func:`above_ground`.
 
     Returns:
-        a share in [0, 1]; 0 when the source has no above-ground point or the target is
-        empty.
+        the scorer; it returns a share in [0, 1], 0 when the source has no above-ground
+        point or the target is empty.
     """
     import open3d as o3d
 
     src = np.asarray(source, dtype=np.float64)
     src = src[above_ground(src, height)]
     if len(src) == 0 or len(target) == 0:
-        return 0.0
-    T = np.asarray(T_target_source, dtype=np.float64)
-    moved = src @ T[:3, :3].T + T[:3, 3]
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(moved))
+        return lambda T_target_source: 0.0
     ref = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
         np.asarray(target, dtype=np.float64)))
-    dist = np.asarray(cloud.compute_point_cloud_distance(ref))
-    return float((dist < radius).mean())
+
+    def score(T_target_source: np.ndarray) -> float:
+        moved = transform_points(np.asarray(T_target_source, dtype=np.float64), src)
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(moved))
+        dist = np.asarray(cloud.compute_point_cloud_distance(ref))
+        return float((dist < radius).mean())
+
+    return score
+
+
+def overlap(source: np.ndarray, target: np.ndarray, T_target_source: np.ndarray,
+            radius: float, height: float = 0.7) -> float:
+    """One pose's score (:func:`overlap_scorer`)."""
+    return overlap_scorer(source, target, radius, height)(T_target_source)

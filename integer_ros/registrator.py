@@ -186,23 +186,22 @@ class Registrator:
         r = self.cfg.registration
         if not r.yaw_priors_deg or source.kind != "learned":
             return result
-        from .overlap import overlap
+        from .geometry import transform_points
+        from .overlap import overlap_scorer
         from .yaw_priors import search_yaw_priors
 
-        def score(T: np.ndarray) -> float:
-            return overlap(source.keypoints, target.keypoints, T,
-                           self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
-
         t0 = time.perf_counter()
+        score = overlap_scorer(source.keypoints, target.keypoints,
+                               self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
         result.overlap = score(result.T_target_source)
         result.timings_ms["overlap"] = _ms(t0)
         result.timings_ms["total"] += result.timings_ms["overlap"]
         if result.overlap >= r.yaw_retry_below_overlap:
             return result
 
-        def attempt(yaw_deg: float, R: np.ndarray) -> RegistrationResult:
-            turned = self._describe_prepared(source.points @ R.T.astype(np.float32), {},
-                                             constraint=source.constraint_ratio)
+        def attempt(yaw_deg: float, T_turned_source: np.ndarray) -> RegistrationResult:
+            turned = self._describe_prepared(transform_points(T_turned_source, source.points),
+                                             {}, constraint=source.constraint_ratio)
             return self._register_once(turned, target)
 
         return search_yaw_priors(result, r.yaw_priors_deg, attempt, score, r.yaw_switch_margin)

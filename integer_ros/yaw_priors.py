@@ -23,16 +23,11 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from .geometry import make_transform, yaw_rotation
+
 # `evaluate --compare learned+yaw` when registration.yaw_priors_deg is empty: 60 deg
 # apart, so the residual turn stays within the +-30 deg the student registers reliably.
 DEFAULT_PRIORS_DEG = (60.0, 120.0, 180.0, 240.0, 300.0)
-
-def yaw_matrix(yaw_deg: float) -> np.ndarray:
-    """Rotation about +z by ``yaw_deg`` as a (3, 3) float64 matrix."""
-    a = np.radians(yaw_deg)
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
 
 def search_yaw_priors(first, priors_deg: Sequence[float],
                       attempt: Callable[[float, np.ndarray], object],
@@ -42,8 +37,9 @@ def search_yaw_priors(first, priors_deg: Sequence[float],
     Args:
         first: the RegistrationResult of the unturned source; its ``overlap`` is set.
         priors_deg: yaw priors in degrees (0 and repeats are skipped).
-        attempt: ``attempt(yaw_deg, R)`` registers the source turned by ``R`` (3, 3) and
-            returns its RegistrationResult, whose pose maps the turned source.
+        attempt: ``attempt(yaw_deg, T_turned_source)`` registers the source turned by
+            that ``(4, 4)`` transform and returns its RegistrationResult, whose pose maps
+            the turned source.
         score: overlap of a pose ``T_target_source`` of the unturned source.
         margin: a turned result replaces ``first`` only with an overlap larger by this.
 
@@ -60,10 +56,8 @@ def search_yaw_priors(first, priors_deg: Sequence[float],
         if key in tried:
             continue
         tried.add(key)
-        R = yaw_matrix(key)
-        res = attempt(key, R)
-        T_turned_source = np.eye(4)
-        T_turned_source[:3, :3] = R
+        T_turned_source = make_transform(yaw_rotation(np.radians(key)), np.zeros(3))
+        res = attempt(key, T_turned_source)
         res.T_target_source = np.asarray(res.T_target_source, np.float64) @ T_turned_source
         res.yaw_prior_deg = key
         res.overlap = score(res.T_target_source)

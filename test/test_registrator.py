@@ -87,11 +87,11 @@ def plain_overlap(reg, src, tgt, res):
 
 def test_overlap_tells_the_right_pose_from_a_turned_one(sim_pair):
     from integer_ros.overlap import above_ground, overlap
-    from integer_ros.yaw_priors import yaw_matrix
+    from integer_ros.geometry import yaw_rotation
 
     src, tgt, T_gt = sim_pair
     wrong = T_gt.copy()
-    wrong[:3, :3] = yaw_matrix(60.0) @ T_gt[:3, :3]
+    wrong[:3, :3] = yaw_rotation(np.radians(60.0)) @ T_gt[:3, :3]
     assert overlap(src, tgt, T_gt, 0.6) > 0.6
     assert overlap(src, tgt, wrong, 0.6) < 0.3
     assert 0.2 < above_ground(src, 0.7).mean() < 0.9  # the road is not counted
@@ -101,10 +101,10 @@ def test_overlap_tells_the_right_pose_from_a_turned_one(sim_pair):
 def test_yaw_priors_register_a_pair_the_student_fails_turned_by_120_deg(sim_pair):
     """The shipped student is not rotation invariant: a source turned by 120 deg fails
     alone and is registered once the yaw priors turn it back (yaw_priors.py)."""
-    from integer_ros.yaw_priors import yaw_matrix
+    from integer_ros.geometry import yaw_rotation
 
     src, tgt, T_gt = sim_pair
-    R = yaw_matrix(120.0)
+    R = yaw_rotation(np.radians(120.0))
     src_turned = (src @ R.T).astype(np.float32)
     T_turned = np.eye(4)
     T_turned[:3, :3] = R

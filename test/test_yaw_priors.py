@@ -6,7 +6,8 @@ import pytest
 
 from integer_ros.geometry import transform_errors
 from integer_ros.registrator import RegistrationResult
-from integer_ros.yaw_priors import search_yaw_priors, yaw_matrix
+from integer_ros.geometry import yaw_rotation
+from integer_ros.yaw_priors import search_yaw_priors
 
 
 def result(inliers, T=None, overlap=float("nan")):
@@ -16,19 +17,17 @@ def result(inliers, T=None, overlap=float("nan")):
     return r
 
 
-def test_yaw_matrix_turns_x_onto_y():
-    assert np.allclose(yaw_matrix(90.0) @ [1.0, 0, 0], [0, 1.0, 0])
-    assert np.allclose(yaw_matrix(30.0) @ yaw_matrix(-30.0), np.eye(3))
+def test_yaw_rotation_turns_x_onto_y():
+    assert np.allclose(yaw_rotation(np.radians(90.0)) @ [1.0, 0, 0], [0, 1.0, 0])
+    assert np.allclose(yaw_rotation(np.radians(30.0)) @ yaw_rotation(np.radians(-30.0)), np.eye(3))
 
 
 def test_turned_pose_is_composed_back_onto_the_unturned_source():
     # truth: target = Rz(70) source + t. The attempt at prior 60 sees a residual of 10 deg.
     T_gt = np.eye(4)
-    T_gt[:3, :3], T_gt[:3, 3] = yaw_matrix(70.0), [3.0, -1.0, 0.2]
+    T_gt[:3, :3], T_gt[:3, 3] = yaw_rotation(np.radians(70.0)), [3.0, -1.0, 0.2]
 
-    def attempt(yaw, R):
-        T_turned = np.eye(4)
-        T_turned[:3, :3] = R
+    def attempt(yaw, T_turned):
         return result(40, T_gt @ np.linalg.inv(T_turned) if yaw == 60.0 else np.eye(4))
 
     def score(T):  # overlap falls with the pose error, as a real scene's does
@@ -46,7 +45,7 @@ def test_a_turned_result_needs_the_margin_and_is_chosen_by_overlap_not_inliers()
     tried = []
     overlaps = {180.0: 0.34, 90.0: 0.30}
 
-    def attempt(yaw, R):
+    def attempt(yaw, T_turned):
         tried.append(yaw)
         return result(500 if yaw == 90.0 else 20, T=np.diag([1.0, 1.0, 1.0, yaw]))
 
