@@ -59,6 +59,7 @@ register:
       yaw_retry_below_overlap: 0.5
       yaw_switch_margin: 0.05
       overlap_height: 0.7
+      pose_alternatives: 0
     node:
       mode: sequential
       keyframe_distance: 0.0

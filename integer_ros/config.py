@@ -120,6 +120,12 @@ class RegistrationConfig:
     yaw_retry_below_overlap: float = 0.5  # val sim 07: right poses 0.35-0.88, wrong <= 0.28
     yaw_switch_margin: float = 0.05  # a turned result needs this much more overlap
     overlap_height: float = 0.7  # m above the ground level that counts as structure
+    # not in the paper: SC2-PCR runner-up poses (>2 m or >5 deg from the chosen one) also
+    # scored by overlap on a retried pair; one replaces its attempt's pose with
+    # yaw_switch_margin more overlap. A translation slide along a street keeps many
+    # inliers but little above-ground overlap. 0: off. Needs the overlap check, which runs
+    # when yaw_priors_deg is set or this is > 0.
+    pose_alternatives: int = 0
 
 
 @dataclass
@@ -338,6 +344,8 @@ def validate(cfg: Any) -> None:
                "registration.min_constraint_ratio must be in [0, 1]")
         _check(0.0 <= cfg.yaw_retry_below_overlap <= 1.0 and cfg.yaw_switch_margin >= 0.0,
                "registration: need 0 <= yaw_retry_below_overlap <= 1, yaw_switch_margin >= 0")
+        _check(0 <= cfg.pose_alternatives <= 32,
+               "registration.pose_alternatives must be in [0, 32]")
 
 
 def resolve_device(name: str) -> "Any":

@@ -58,7 +58,8 @@ def evaluate_pairs(registrator, clouds, pairs: list[TestPair], progress: bool = 
                                 unit="pair")):
         res = registrator.register_features(describe(p.source), describe(p.target))
         t = res.timings_ms.get("total", 0.0)
-        outcomes.append(score_pair(p, res.T_target_source, res.converged, res.num_inliers, t))
+        outcomes.append(score_pair(p, res.T_target_source, res.converged, res.num_inliers, t,
+                                   result=res))
         for i in (p.source, p.target):  # free descriptions no later pair needs
             if last_use[i] == k:
                 cache.pop(i, None)
@@ -97,12 +98,13 @@ def score_checkpoints(checkpoints: dict[str, Path], bags: list[Path], max_pairs:
 ROW_NAMES = {"learned": "learned+sc2pcr", "fpfh": "fpfh+sc2pcr", "fpfh-ransac": "fpfh+ransac"}
 
 
-YAW = "+yaw"  # suffix of a learned row with yaw priors (yaw_priors.py)
+YAW = "+yaw"  # suffix of a learned row with the overlap checks (yaw_priors.py)
 
 
 def parse_methods(text: str) -> list[tuple[str, str | None, bool]]:
     """``--compare`` entries: ``METHOD`` or ``learned@WEIGHTS`` (one row per weights file);
-    ``learned+yaw`` (or ``learned+yaw@WEIGHTS``) is the learned row with yaw priors.
+    ``learned+yaw`` (or ``learned+yaw@WEIGHTS``) is the learned row with the overlap
+    checks: yaw priors and SC2-PCR runner-up poses (defaults where the config has none).
 
     Returns:
         (method, weights path or None, yaw priors on) per entry, in order.
@@ -129,6 +131,9 @@ def row_name(requested: str, reg, weights: str | None = None, yaw: bool = False)
     if requested == "learned" and reg.method != "learned":
         return "fpfh+sc2pcr (no weights)"
     name = ROW_NAMES[requested] + (YAW if yaw else "")
+    alternatives = reg.cfg.registration.pose_alternatives
+    if alternatives and reg.method == "learned":
+        name += f"+alt{alternatives}"
     if weights:
         path = Path(weights)
         return f"{name} [{path.parent.name}/{path.stem}]"
@@ -137,14 +142,16 @@ def row_name(requested: str, reg, weights: str | None = None, yaw: bool = False)
 
 def _method_config(cfg: RegistratorConfig, method: str, weights: str | None,
                    yaw: bool) -> RegistratorConfig:
-    """The config of one ``--compare`` row: its method, weights and yaw priors."""
+    """The config of one ``--compare`` row: its method, weights and overlap checks."""
     import dataclasses
 
-    from .yaw_priors import DEFAULT_PRIORS_DEG
+    from .yaw_priors import DEFAULT_ALTERNATIVES, DEFAULT_PRIORS_DEG
 
     reg = dataclasses.replace(cfg.registration, method=method)
     if yaw and not reg.yaw_priors_deg:
         reg = dataclasses.replace(reg, yaw_priors_deg=DEFAULT_PRIORS_DEG)
+    if yaw and not reg.pose_alternatives:
+        reg = dataclasses.replace(reg, pose_alternatives=DEFAULT_ALTERNATIVES)
     mcfg = dataclasses.replace(cfg, registration=reg)
     if weights:
         mcfg = dataclasses.replace(mcfg, model=dataclasses.replace(mcfg.model,

@@ -48,6 +48,11 @@ class PairOutcome:
     converged: bool
     num_inliers: int
     time_ms: float
+    # what the overlap checks did (registrator.py), NaN / 0 when they did not run
+    overlap: float = float("nan")
+    yaw_prior_deg: float = 0.0
+    alternative: int = 0
+    first_overlap: float = float("nan")
 
 
 def parse_edges(text: str | Sequence[float]) -> tuple[float, ...]:
@@ -85,11 +90,16 @@ def make_pairs(T_world_sensor: np.ndarray, edges: Sequence[float] = DEFAULT_EDGE
 
 
 def score_pair(pair: TestPair, T_est: np.ndarray, converged: bool, num_inliers: int,
-               time_ms: float) -> PairOutcome:
+               time_ms: float, result=None) -> PairOutcome:
+    """Errors of one estimate; ``result`` (a RegistrationResult) adds its overlap checks."""
     rre, rte = transform_errors(T_est, pair.T_gt)
     ok = rte < MAX_RTE_M and rre < MAX_RRE_DEG
+    extra = {} if result is None else {"overlap": float(result.overlap),
+                                       "yaw_prior_deg": float(result.yaw_prior_deg),
+                                       "alternative": int(result.alternative),
+                                       "first_overlap": float(result.first_overlap)}
     return PairOutcome(pair.target, pair.source, pair.bin, pair.distance, rre, rte, bool(ok),
-                       bool(converged), int(num_inliers), float(time_ms))
+                       bool(converged), int(num_inliers), float(time_ms), **extra)
 
 
 def summarize(outcomes: Iterable[PairOutcome], edges: Sequence[float] = DEFAULT_EDGES) -> dict:

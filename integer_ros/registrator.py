@@ -6,9 +6,10 @@ Steps for one pair (each a small core module):
      then a seeded sample of ``matching.num_samples`` keypoints
   3. match sampled features one-way / mutual / top-k    (matching.py)
   4. SC2-PCR on the correspondences                      (sc2pcr.py), or Open3D RANSAC
-  5. optional yaw priors: when the learned result overlaps little above-ground structure
-     (overlap.py), the source is turned by each configured yaw, described again and
-     registered; the largest overlap wins (yaw_priors.py)
+  5. optional checks by above-ground overlap (overlap.py): when the learned result
+     overlaps little, SC2-PCR's distinct runner-up poses are scored too
+     (``pose_alternatives``) and the source is turned by each configured yaw, described
+     again and registered; the largest overlap wins (yaw_priors.py)
   6. optional point-to-plane ICP (off: the paper's protocol has none)
   7. converged = enough inliers on a scene that constrains every direction
      (degeneracy.py); a failure is a result, never an exception.
@@ -58,6 +59,10 @@ class RegistrationResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     yaw_prior_deg: float = 0.0  # the source turn that gave this result (0: none)
     overlap: float = float("nan")  # above-ground overlap (overlap.py); computed with yaw priors
+    alternative: int = 0  # 1.. when an SC2-PCR runner-up pose replaced the best one
+    first_overlap: float = float("nan")  # overlap of the unchecked (first) pose
+    # runner-up poses of this attempt (not serialised; registration.pose_alternatives)
+    alternatives: list = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict:
         return {
@@ -71,6 +76,8 @@ class RegistrationResult:
             "timings_ms": self.timings_ms,
             "yaw_prior_deg": self.yaw_prior_deg,
             "overlap": self.overlap,
+            "alternative": self.alternative,
+            "first_overlap": self.first_overlap,
         }
 
 
@@ -178,35 +185,42 @@ class Registrator:
     def register_features(self, source: ScanFeatures, target: ScanFeatures) -> RegistrationResult:
         """Register two described scans (see :meth:`describe`).
 
-        With ``registration.yaw_priors_deg`` set, a learned result whose above-ground
-        overlap is below ``registration.yaw_retry_below_overlap`` is retried with the
-        source turned by each prior (yaw_priors.py); the largest overlap wins.
+        With ``registration.yaw_priors_deg`` or ``registration.pose_alternatives`` set, a
+        learned result whose above-ground overlap is below
+        ``registration.yaw_retry_below_overlap`` is checked against SC2-PCR's distinct
+        runner-up poses and retried with the source turned by each prior
+        (yaw_priors.py); the largest overlap wins.
         """
-        result = self._register_once(source, target)
         r = self.cfg.registration
-        if not r.yaw_priors_deg or source.kind != "learned":
+        checked = (r.yaw_priors_deg or r.pose_alternatives) and source.kind == "learned"
+        result = self._register_once(source, target, r.pose_alternatives if checked else 0)
+        if not checked:
             return result
         from .geometry import transform_points
         from .overlap import overlap_scorer
-        from .yaw_priors import search_yaw_priors
+        from .yaw_priors import pick_alternative, search_yaw_priors
 
         t0 = time.perf_counter()
         score = overlap_scorer(source.keypoints, target.keypoints,
                                self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
-        result.overlap = score(result.T_target_source)
+        result.overlap = result.first_overlap = score(result.T_target_source)
         result.timings_ms["overlap"] = _ms(t0)
         result.timings_ms["total"] += result.timings_ms["overlap"]
         if result.overlap >= r.yaw_retry_below_overlap:
             return result
+        pick_alternative(result, score, r.yaw_switch_margin)
 
         def attempt(yaw_deg: float, T_turned_source: np.ndarray) -> RegistrationResult:
             turned = self._describe_prepared(transform_points(T_turned_source, source.points),
                                              {}, constraint=source.constraint_ratio)
-            return self._register_once(turned, target)
+            return self._register_once(turned, target, r.pose_alternatives)
 
-        return search_yaw_priors(result, r.yaw_priors_deg, attempt, score, r.yaw_switch_margin)
+        best = search_yaw_priors(result, r.yaw_priors_deg, attempt, score, r.yaw_switch_margin)
+        best.first_overlap = result.first_overlap
+        return best
 
-    def _register_once(self, source: ScanFeatures, target: ScanFeatures) -> RegistrationResult:
+    def _register_once(self, source: ScanFeatures, target: ScanFeatures,
+                       alternatives: int = 0) -> RegistrationResult:
         if source.kind != target.kind:
             raise ValueError("source and target were described by different methods")
         timings = {"features_source": source.timings_ms.get("features", 0.0),
@@ -221,11 +235,14 @@ class Registrator:
         t0 = time.perf_counter()
         from .sc2pcr import sc2pcr
 
-        est = sc2pcr(src_xyz, tgt_xyz, self.cfg.sc2pcr)
+        est = sc2pcr(src_xyz, tgt_xyz, self.cfg.sc2pcr, alternatives=alternatives)
         timings["sc2pcr"] = _ms(t0)
         T = np.asarray(est.T_target_source, dtype=np.float64)
         T = self._maybe_icp(source, target, T, timings)
-        return self._result(source, T, int(est.num_inliers), len(src_xyz), timings, target=target)
+        result = self._result(source, T, int(est.num_inliers), len(src_xyz), timings,
+                              target=target)
+        result.alternatives = est.alternatives
+        return result
 
     # ------------------------------------------------------------------ pieces
     def _correspondences(self, source: ScanFeatures, target: ScanFeatures):

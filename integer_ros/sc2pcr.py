@@ -8,7 +8,9 @@ correspondences ``src[i] <-> tgt[i]`` (mostly outliers), the estimator
 3. keeps spatially spread seeds by non-maximum suppression on the source points,
 4. grows a consensus set per seed from second-order compatibility (two stages),
 5. fits one weighted rigid transform per seed, all seeds at once,
-6. keeps the hypothesis with most inliers and refines it on its inliers.
+6. keeps the hypothesis with most inliers and refines it on its inliers;
+7. optionally also refines the runners-up that differ from it (distinct poses with the
+   next inlier counts), for a caller that checks poses by other means (overlap.py).
 
 Everything runs on the device of the inputs.  The pieces are small pure functions so the
 training code (Feature-Geometry Clustering) can reuse :func:`estimate_pose`: the
@@ -33,7 +35,7 @@ from .matching import sample_indices
 from .pose_fit import count_inliers, refine_pose, residuals, weighted_kabsch
 
 __all__ = ["SC2PCRResult", "compatibility", "consensus_sets", "consensus_weights",
-           "count_inliers", "estimate_pose", "hard_compatibility_", "leading_eigenvector",
+           "count_inliers", "distinct_runners_up", "estimate_pose", "hard_compatibility_", "leading_eigenvector",
            "refine_pose", "residuals", "sc2pcr", "second_order_compatibility",
            "select_seeds", "weighted_kabsch"]
 
@@ -41,6 +43,10 @@ __all__ = ["SC2PCRResult", "compatibility", "consensus_sets", "consensus_weights
 _BLOCK_ELEMENTS = 1 << 20
 # Below this spread (m) a point set is collinear or a single point: no unique rotation.
 _MIN_SPREAD = 1e-4
+# Runner-up hypotheses count as distinct poses past the success thresholds of the
+# evaluation protocol (METHOD.md: RTE 2 m, RRE 5 deg): closer ones are the same answer.
+_DISTINCT_TRANSLATION = 2.0
+_DISTINCT_ROTATION_DEG = 5.0
 
 
 @dataclass
@@ -55,6 +61,8 @@ class SC2PCRResult:
         num_seeds: hypotheses that were evaluated.
         converged: False when the input was degenerate (identity returned).
         timings: wall time per stage in milliseconds.
+        alternatives: ``(4, 4) float64`` refined runner-up poses, each distinct from the
+            result and from each other, by decreasing inlier count (empty unless asked).
     """
 
     T_target_source: np.ndarray
@@ -64,6 +72,7 @@ class SC2PCRResult:
     num_seeds: int
     converged: bool
     timings: dict[str, float] = field(default_factory=dict)
+    alternatives: list[np.ndarray] = field(default_factory=list)
 
 
 def _near_pairs(points: torch.Tensor, radius: float, max_candidates: int) -> torch.Tensor | None:
@@ -215,9 +224,49 @@ class _Clock:
         return self.times
 
 
+def _is_distinct(T: torch.Tensor, others: list[torch.Tensor]) -> bool:
+    """``T`` is more than 2 m or 5 deg from every pose of ``others``."""
+    cos_limit = float(np.cos(np.radians(_DISTINCT_ROTATION_DEG)))
+    for k in others:
+        # cos of the angle of T k^-1 from its trace (trace(A B^T) = sum(A * B))
+        near_rot = (float((T[:3, :3] * k[:3, :3]).sum()) - 1.0) / 2.0 >= cos_limit
+        near_t = float((T[:3, 3] - k[:3, 3]).norm()) <= _DISTINCT_TRANSLATION
+        if near_rot and near_t:
+            return False
+    return True
+
+
+def distinct_runners_up(hyps: torch.Tensor, counts: torch.Tensor, best: torch.Tensor,
+                        num: int) -> list[int]:
+    """Up to ``num`` hypotheses, by decreasing count, distinct from ``best`` and each other.
+
+    Distinct: translation apart by more than 2 m or rotation by more than 5 deg.
+
+    Args:
+        hyps: ``(S, 4, 4)`` poses (one centring for all, so translations compare).
+        counts: ``(S,)`` inlier counts.
+        best: ``(4, 4)`` the chosen pose.
+        num: at most this many.
+
+    Returns:
+        indices into ``hyps``.
+    """
+    chosen: list[int] = []
+    kept = [best.to(hyps.dtype)]
+    for i in torch.argsort(counts, descending=True, stable=True).tolist():
+        if len(chosen) >= num or counts[i] < 3:
+            break
+        if _is_distinct(hyps[i], kept):
+            chosen.append(i)
+            kept.append(hyps[i])
+    return chosen
+
+
 def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
-                clock: _Clock) -> tuple[torch.Tensor, int]:
-    """Best refined transform of centred float32 correspondences and the seed count."""
+                clock: _Clock, alternatives: int = 0
+                ) -> tuple[torch.Tensor, int, list[torch.Tensor]]:
+    """Best refined transform of centred float32 correspondences, the seed count and
+    up to ``alternatives`` refined distinct runners-up."""
     n = len(src)
     device, hard_dtype = src.device, _hard_dtype(src.device)
     # a separate 0/1 matrix is written with the soft one; a float32 one is the soft
@@ -245,19 +294,33 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
                                 cfg.power_tol)  # (S, k2)
     clock.lap("consensus")
     hyps = weighted_kabsch(src_sets, tgt_sets, weights)  # (S, 4, 4)
-    best = hyps[torch.argmax(count_inliers(hyps, src, tgt, cfg.inlier_threshold))]
+    counts = count_inliers(hyps, src, tgt, cfg.inlier_threshold)  # (S,)
+    best = hyps[torch.argmax(counts)]
     clock.lap("hypotheses")
     T = refine_pose(best, src, tgt, cfg.refine_threshold, cfg.refine_iters)
     clock.lap("refine")
-    return T, len(seeds)
+    # refinement can pull two distinct hypotheses onto one pose: candidates are refined
+    # in order and kept while distinct from the answer and the ones kept
+    others: list[torch.Tensor] = []
+    for i in distinct_runners_up(hyps, counts, best, 3 * alternatives):
+        refined = refine_pose(hyps[i], src, tgt, cfg.refine_threshold, cfg.refine_iters)
+        if _is_distinct(refined, [T, *others]):
+            others.append(refined)
+            if len(others) == alternatives:
+                break
+    if alternatives:
+        clock.lap("alternatives")
+    return T, len(seeds), others
 
 
 def _solve(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig, seed: int,
-           threshold: float) -> tuple[torch.Tensor, torch.Tensor, int, bool, dict[str, float]]:
+           threshold: float, alternatives: int = 0
+           ) -> tuple[torch.Tensor, torch.Tensor, int, bool, dict[str, float], list[torch.Tensor]]:
     """Shared body of :func:`estimate_pose` and :func:`sc2pcr` (see there).
 
     Returns:
-        T ``(4, 4) float64``, inlier mask ``(K,)``, seed count, converged, timings.
+        T ``(4, 4) float64``, inlier mask ``(K,)``, seed count, converged, timings,
+        runner-up poses (float64, uncentred).
     """
     if len(src) != len(tgt):
         raise ValueError(f"src and tgt differ in length: {len(src)} vs {len(tgt)}")
@@ -271,18 +334,23 @@ def _solve(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig, seed: int,
     a64, b64 = src64[idx], tgt64[idx]  # (N, 3)
     if _is_degenerate(a64) or _is_degenerate(b64):
         mask = torch.zeros(len(src), dtype=torch.bool, device=device)
-        return eye, mask, 0, False, clock.total()
+        return eye, mask, 0, False, clock.total(), []
     # Centred float32: full speed, and the inlier-count expansion stays precise.
     ca, cb = a64.mean(dim=0), b64.mean(dim=0)
-    T_c, num_seeds = _hypothesis((a64 - ca).float(), (b64 - cb).float(), cfg, clock)
-    # Undo the centring: b = R (a - ca) + t_c + cb.
-    T = T_c.clone()
-    T[:3, 3] = T_c[:3, 3] + cb - T_c[:3, :3] @ ca
+    T_c, num_seeds, others = _hypothesis((a64 - ca).float(), (b64 - cb).float(), cfg, clock,
+                                         alternatives)
+
+    def uncentred(T_c: torch.Tensor) -> torch.Tensor:  # b = R (a - ca) + t_c + cb
+        T = T_c.clone()
+        T[:3, 3] = T_c[:3, 3] + cb - T_c[:3, :3] @ ca
+        return T
+
+    T = uncentred(T_c)
     r = torch.full((len(src),), float("inf"), dtype=torch.float64, device=device)
     r[valid] = residuals(T, src64[valid], tgt64[valid])
     mask = r < threshold
     clock.lap("inliers")
-    return T, mask, num_seeds, True, clock.total()
+    return T, mask, num_seeds, True, clock.total(), [uncentred(o) for o in others]
 
 
 def _as_tensor(x: np.ndarray | torch.Tensor) -> torch.Tensor:
@@ -312,12 +380,13 @@ def estimate_pose(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     """
     thr = cfg.inlier_threshold if inlier_threshold is None else inlier_threshold
     with torch.no_grad():
-        T, mask, _, _, _ = _solve(_as_tensor(src), _as_tensor(tgt), cfg, seed, thr)
+        T, mask, _, _, _, _ = _solve(_as_tensor(src), _as_tensor(tgt), cfg, seed, thr)
     return T, mask
 
 
 def sc2pcr(src: np.ndarray | torch.Tensor, tgt: np.ndarray | torch.Tensor,
-           cfg: SC2PCRConfig | None = None, seed: int = 0) -> SC2PCRResult:
+           cfg: SC2PCRConfig | None = None, seed: int = 0,
+           alternatives: int = 0) -> SC2PCRResult:
     """Robust rigid registration of putative correspondences ``src[i] <-> tgt[i]``.
 
     Args:
@@ -325,6 +394,8 @@ def sc2pcr(src: np.ndarray | torch.Tensor, tgt: np.ndarray | torch.Tensor,
         tgt: ``(K, 3)`` target points; torch inputs are processed on their device.
         cfg: estimator settings (defaults: KITTI).
         seed: subsampling seed when ``K > cfg.max_correspondences``.
+        alternatives: also return up to this many refined runner-up poses that differ
+            from the result by more than 2 m or 5 deg (by decreasing inlier count).
 
     Returns:
         An :class:`SC2PCRResult`; degenerate input (fewer than 3 valid pairs, points on
@@ -333,8 +404,10 @@ def sc2pcr(src: np.ndarray | torch.Tensor, tgt: np.ndarray | torch.Tensor,
     cfg = cfg or SC2PCRConfig()
     a, b = _as_tensor(src), _as_tensor(tgt)
     with torch.no_grad():
-        T, mask, num_seeds, ok, timings = _solve(a, b, cfg, seed, cfg.inlier_threshold)
+        T, mask, num_seeds, ok, timings, others = _solve(a, b, cfg, seed, cfg.inlier_threshold,
+                                                         alternatives)
     k, num = len(a), int(mask.sum())
     return SC2PCRResult(T_target_source=T.cpu().numpy(), inlier_mask=mask.cpu().numpy(),
                         num_inliers=num, inlier_ratio=num / k if k else 0.0,
-                        num_seeds=num_seeds, converged=ok, timings=timings)
+                        num_seeds=num_seeds, converged=ok, timings=timings,
+                        alternatives=[o.cpu().numpy() for o in others])

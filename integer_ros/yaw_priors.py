@@ -28,6 +28,40 @@ from .geometry import make_transform, yaw_rotation
 # `evaluate --compare learned+yaw` when registration.yaw_priors_deg is empty: 60 deg
 # apart, so the residual turn stays within the +-30 deg the student registers reliably.
 DEFAULT_PRIORS_DEG = (60.0, 120.0, 180.0, 240.0, 300.0)
+# ... and with registration.pose_alternatives 0: chosen on validation sim06 + sim07 (354
+# pairs, session 6): mRR 74.0 -> 80.9, 23 pairs gained, none lost.
+DEFAULT_ALTERNATIVES = 3
+
+def pick_alternative(result, score: Callable[[np.ndarray], float], margin: float,
+                     T_turned_source: np.ndarray | None = None):
+    """Let an SC2-PCR runner-up pose replace ``result``'s pose when it overlaps more.
+
+    ``result.alternatives`` are poses of the (turned) source like its own; a runner-up
+    replaces the pose only with ``margin`` more overlap than ``result.overlap`` (set).
+    A translation slide along a street keeps many inliers (the road, repeated facades)
+    but overlaps little above the ground.
+
+    Args:
+        result: a RegistrationResult with ``overlap`` set and ``alternatives``.
+        score: overlap of a pose ``T_target_source`` of the unturned source.
+        margin: overlap a runner-up needs over the result's.
+        T_turned_source: the source turn the poses map (None: no turn).
+
+    Returns:
+        ``result``, its pose, ``overlap`` and ``alternative`` (rank, 1..) updated when a
+        runner-up won; its ``alternatives`` are emptied.
+    """
+    base = result.overlap
+    for rank, T in enumerate(result.alternatives, start=1):
+        T = np.asarray(T, np.float64)
+        if T_turned_source is not None:
+            T = T @ T_turned_source
+        s = score(T)
+        if s > base + margin and s > result.overlap:
+            result.T_target_source, result.overlap, result.alternative = T, s, rank
+    result.alternatives = []
+    return result
+
 
 def search_yaw_priors(first, priors_deg: Sequence[float],
                       attempt: Callable[[float, np.ndarray], object],
@@ -61,6 +95,7 @@ def search_yaw_priors(first, priors_deg: Sequence[float],
         res.T_target_source = np.asarray(res.T_target_source, np.float64) @ T_turned_source
         res.yaw_prior_deg = key
         res.overlap = score(res.T_target_source)
+        pick_alternative(res, score, margin, T_turned_source)
         if best is None or res.overlap > best.overlap:
             best = res
     if best is None or best.overlap <= first.overlap + margin:

@@ -97,5 +97,7 @@ def test_compare_parses_yaw_rows_and_rejects_yaw_on_fpfh():
     cfg = load_config(RegistratorConfig)
     yaw_cfg = _method_config(cfg, "learned", "w.pt", True)
     assert yaw_cfg.registration.yaw_priors_deg == (60.0, 120.0, 180.0, 240.0, 300.0)
+    assert yaw_cfg.registration.pose_alternatives == 3
     assert yaw_cfg.model.checkpoint == "w.pt"
     assert _method_config(cfg, "learned", None, False).registration.yaw_priors_deg == ()
+    assert _method_config(cfg, "learned", None, False).registration.pose_alternatives == 0

@@ -286,3 +286,34 @@ def test_compatibility_writes_the_hard_matrix_in_the_same_pass(dtype):
     soft = compatibility(src, tgt, 0.6, hard=hard)
     assert torch.equal(soft, compatibility(src, tgt, 0.6))
     assert torch.equal(hard.float(), hard_compatibility_(soft.clone()))
+
+
+def test_runner_up_poses_are_the_other_consistent_cluster_and_distinct():
+    # 150 correspondences agree with T1, 80 with T2 (the same turn, slid 6 m: a street's
+    # repeated facades), 770 are outliers: the best pose is T1, the first runner-up T2.
+    rng = np.random.default_rng(3)
+    T1 = make_transform(yaw_rotation(0.3), np.array([4.0, 1.0, 0.0]))
+    T2 = make_transform(yaw_rotation(0.3), np.array([10.0, 1.0, 0.0]))
+    src = scene_points(rng, 1000)
+    tgt = transform_points(T1, scene_points(rng, 1000))
+    tgt[:150] = transform_points(T1, src[:150])
+    tgt[150:230] = transform_points(T2, src[150:230])
+    tgt += rng.normal(0.0, 0.02, size=tgt.shape)
+    src, tgt = src.astype(np.float32), tgt.astype(np.float32)
+
+    assert sc2pcr(src, tgt, SC2PCRConfig()).alternatives == []
+    res = sc2pcr(src, tgt, SC2PCRConfig(), alternatives=3)
+    rre, rte = transform_errors(res.T_target_source, T1)
+    assert rre < 0.5 and rte < 0.1, (rre, rte)
+    assert 1 <= len(res.alternatives) <= 3
+    rre, rte = transform_errors(res.alternatives[0], T2)
+    assert rre < 0.5 and rte < 0.1, (rre, rte)
+    poses = [res.T_target_source, *res.alternatives]
+    for i, a in enumerate(poses):
+        assert a.dtype == np.float64 and a.shape == (4, 4)
+        for b in poses[:i]:
+            rre, rte = transform_errors(a, b)
+            assert rre > 5.0 or rte > 2.0, (rre, rte)
+    # asking for runners-up does not change the answer
+    plain = sc2pcr(src, tgt, SC2PCRConfig())
+    assert np.array_equal(plain.T_target_source, res.T_target_source)

@@ -96,10 +96,33 @@ def run_nodes(args: argparse.Namespace, out: Path) -> dict:
         codes = {"adapt": adapt.stop(120.0)}
         if register is not None:
             codes["register"] = register.stop()
-    swaps = 0
-    if register is not None:
-        swaps = (out / "register.log").read_text(errors="replace").count("reload_weights:")
-    return {"t0": t0, "wall_s": time.time() - t0, "exit_codes": codes, "register_swaps": swaps}
+    run = {"t0": t0, "wall_s": time.time() - t0, "exit_codes": codes,
+           "register_swaps": _swaps(out)}
+    # written before the scoring, so `--score-only` can redo a scoring that failed
+    (out / "run.json").write_text(json.dumps(run, indent=2))
+    return run
+
+
+def _swaps(out: Path) -> int:
+    """The register node's hot swaps, counted from its log (0 without one)."""
+    log = out / "register.log"
+    return log.read_text(errors="replace").count("reload_weights:") if log.is_file() else 0
+
+
+def recorded_run(out: Path) -> dict:
+    """What :func:`run_nodes` returned for the run in ``out`` (``--score-only``).
+
+    ``run.json`` when present; else (a run older than that file) reconstructed from the
+    checkpoints: the clock starts at the step-0 checkpoint (the player starts right
+    after it) and the wall time ends at the last one.
+    """
+    if (out / "run.json").is_file():
+        return json.loads((out / "run.json").read_text())
+    stamps = sorted(p.stat().st_mtime for p in (out / "checkpoints").glob("adapt-*.pt"))
+    if not stamps:
+        raise ConfigError(f"--score-only {out}: no checkpoints/adapt-*.pt to score")
+    return {"t0": stamps[0], "wall_s": stamps[-1] - stamps[0], "register_swaps": _swaps(out),
+            "reconstructed": "from checkpoint times (no run.json)"}
 
 
 def _wait_first_checkpoint(adapt, ckpt_dir: Path, timeout: float) -> None:
@@ -178,9 +201,13 @@ def run_adapt_experiment(args: argparse.Namespace) -> int:
     if not args.start.is_file():
         raise ConfigError(f"--start {args.start}: no such checkpoint")
     with_gt = _has_poses(args.test_bag)
-    out = make_results_dir(args.out, "adapt_experiment")
-    (out / "checkpoints").mkdir()
-    run = run_nodes(args, out)
+    if args.score_only is not None:
+        out = args.score_only
+        run = recorded_run(out)
+    else:
+        out = make_results_dir(args.out, "adapt_experiment")
+        (out / "checkpoints").mkdir()
+        run = run_nodes(args, out)
     kept = _checkpoints(out / "checkpoints", args.eval_checkpoints)
     names = {"before": args.start, **{p.stem: p for p in kept}}
     last = kept[-1].stem if kept else "before"
@@ -247,4 +274,7 @@ def add_verbs(sub) -> None:
                         "against chained ICP")
     p.add_argument("--ready-timeout", type=float, default=300.0, help="s for the adapt node")
     p.add_argument("--out", default="results")
+    p.add_argument("--score-only", type=Path, default=None, metavar="RUN_DIR",
+                   help="no adaptation: score the checkpoints of an earlier run's folder "
+                        "(e.g. after its scoring was interrupted) and write its results there")
     p.set_defaults(func=run_adapt_experiment)

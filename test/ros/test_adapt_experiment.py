@@ -36,3 +36,14 @@ def test_experiment_adapts_swaps_and_scores(sim_bag, start_weights, tmp_path, ca
     assert (out / "curve.png").stat().st_size > 0 and (out / "table.txt").is_file()
     assert data["metric"].startswith("mRR")
     assert all(v["steps"] for v in data["pseudo_labels"].values())
+
+    # the scoring again from the folder alone (as after an interrupted scoring)
+    (out / "experiment.json").unlink()
+    rc = main(["adapt-experiment", "--start", str(start_weights), "--adapt-bag", str(sim_bag),
+               "--test-bag", str(sim_bag), "--score-only", str(out.resolve()),
+               "--eval-checkpoints", "3", "--max-pairs-per-bin", "1",
+               "--eval-set", "matching.num_samples=300", "--eval-set", "model.num_threads=1"])
+    assert rc == 0
+    again = json.loads((out / "experiment.json").read_text())
+    assert again["run"] == data["run"]  # from run.json, written before the first scoring
+    assert again["scores"] == data["scores"] and again["curve_min"] == data["curve_min"]

@@ -1,0 +1,27 @@
+"""adapt-experiment --score-only: what it knows of a run whose folder has no run.json."""
+
+import os
+
+import pytest
+
+from integer_ros.errors import ConfigError
+from integer_ros.ros.adapt_experiment import recorded_run
+
+
+def test_a_run_without_run_json_is_timed_by_its_checkpoints(tmp_path):
+    ckpts = tmp_path / "checkpoints"
+    ckpts.mkdir()
+    for step, t in ((0, 1000.0), (25, 1100.0), (50, 1900.0)):
+        p = ckpts / f"adapt-{step:08d}.pt"
+        p.write_bytes(b"x")
+        os.utime(p, (t, t))
+    (tmp_path / "register.log").write_text("reload_weights: a\nother\nreload_weights: b\n")
+    run = recorded_run(tmp_path)
+    assert run["t0"] == 1000.0 and run["wall_s"] == 900.0 and run["register_swaps"] == 2
+    assert "reconstructed" in run
+
+
+def test_a_folder_without_checkpoints_is_a_clear_error(tmp_path):
+    (tmp_path / "checkpoints").mkdir()
+    with pytest.raises(ConfigError, match="no checkpoints"):
+        recorded_run(tmp_path)
