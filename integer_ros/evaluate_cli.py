@@ -68,8 +68,9 @@ def evaluate_pairs(registrator, clouds, pairs: list[TestPair], progress: bool = 
 
 def score_checkpoints(checkpoints: dict[str, Path], bags: list[Path], max_pairs: int,
                       overrides: list[str], points_topic: str = "/points",
-                      pose_topic: str = "/gt/pose") -> dict[str, dict]:
-    """Each checkpoint + SC2-PCR on the same pairs of ``bags`` (default bins, pooled).
+                      pose_topic: str = "/gt/pose", stride: int = 1) -> dict[str, dict]:
+    """Each checkpoint + SC2-PCR on the same pairs of ``bags`` (default bins, pooled):
+    the pairs of ``evaluate --pair-stride STRIDE --max-pairs-per-bin MAX_PAIRS``.
 
     Used by the ablation and the adaptation experiment.  Returns summaries by name.
     """
@@ -80,7 +81,7 @@ def score_checkpoints(checkpoints: dict[str, Path], bags: list[Path], max_pairs:
     sequences = []
     for bag in bags:
         clouds, T, _ = load_sequence(Path(bag), points_topic, pose_topic)
-        sequences.append((clouds, make_pairs(T, DEFAULT_EDGES, 1, max_pairs)))
+        sequences.append((clouds, make_pairs(T, DEFAULT_EDGES, stride, max_pairs)))
     out = {}
     for name, path in checkpoints.items():
         cfg = load_config(RegistratorConfig, None, [f"model.checkpoint={path}",

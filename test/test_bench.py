@@ -64,6 +64,10 @@ def test_sc2pcr_section_recovers_the_pose_and_states_the_targets(tmp_path, capsy
         assert positive(r["cpu"]) and r["cpu"]["ok"] and r["cpu"]["inliers"] > 0
     assert isinstance(rows[2000]["cpu"]["meets_target"], bool)
     assert "2000 <= 30 ms, 8000 <= 150 ms" in text
+    stages = rows[2000]["cpu"]["stages_ms"]
+    assert {"compatibility", "eigenvector", "sc2", "consensus", "refine"} <= set(stages)
+    assert 0 < sum(stages.values()) <= rows[2000]["cpu"]["p95_ms"] * 1.01  # one run: p95 = it
+    assert "2000 stages ms: compatibility" in text
 
 
 def test_sc2pcr_section_refuses_bad_sizes():

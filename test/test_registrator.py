@@ -130,3 +130,17 @@ def test_yaw_priors_leave_a_confident_result_alone(sim_pair):
     assert result.converged and rre < 1.0 and rte < 0.3, (rre, rte)
     assert result.overlap >= 0.5 and "overlap" in result.timings_ms
     assert result.yaw_prior_deg == 0.0 and "yaw_priors" not in result.timings_ms
+
+
+def test_pose_alternatives_alone_run_the_overlap_check_and_keep_a_right_pose(sim_pair):
+    src, tgt, T_gt = sim_pair
+    reg = Registrator(small_cfg("registration.pose_alternatives=3"))
+    result = reg.register(src, tgt)
+    rre, rte = transform_errors(result.T_target_source, T_gt)
+    assert rre < 1.0 and rte < 0.3, (rre, rte)
+    assert result.overlap == result.first_overlap >= 0.5  # confident: nothing replaced
+    assert result.alternative == 0 and result.yaw_prior_deg == 0.0
+    d = result.to_dict()
+    assert "alternatives" not in d and d["first_overlap"] == result.first_overlap
+    with pytest.raises(Exception, match="pose_alternatives"):
+        small_cfg("registration.pose_alternatives=-1")

@@ -51,8 +51,13 @@ def bench_size(n: int, repeats: int, device: str, warmup: int = 1) -> dict:
     stats, outs = time_runs(lambda _k: sc2pcr(a, b, cfg), repeats, device, warmup)
     res = outs[-1]
     rre, rte = transform_errors(res.T_target_source, T)
+    # median of each stage over the timed runs (SC2PCRResult.timings: the estimator's
+    # own clock, so they sum to a little less than the call)
+    stages = {k: float(np.median([o.timings.get(k, 0.0) for o in outs]))
+              for k in res.timings if k != "total"}
     return {**stats, "ok": bool(rte < MAX_RTE_M and rre < MAX_RRE_DEG),
-            "inliers": int(res.num_inliers), "true_inliers": int(round(n * INLIER_RATIO))}
+            "inliers": int(res.num_inliers), "true_inliers": int(round(n * INLIER_RATIO)),
+            "stages_ms": stages}
 
 
 def run(args) -> dict:
@@ -83,4 +88,9 @@ def format_lines(res: dict) -> list[str]:
             meets = "/".join("yes" if r[d]["meets_target"] else "no" for d in devs)
             line += f" {r['target_ms']:>10.0f} {meets:>6}"
         lines.append(line)
+    for d in devs:  # where the time goes, per size
+        for r in res["rows"]:
+            stages = r[d].get("stages_ms") or {}
+            lines.append(f"  {d} {r['correspondences']:>5d} stages ms: " + ", ".join(
+                f"{k} {v:.1f}" for k, v in stages.items()))
     return lines

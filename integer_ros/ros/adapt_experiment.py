@@ -214,7 +214,7 @@ def run_adapt_experiment(args: argparse.Namespace) -> int:
     rows = [("before (start weights)", "before"), (f"after ({last})", last)]
     if with_gt:
         scores = score_checkpoints(names, [args.test_bag], args.max_pairs_per_bin,
-                                   args.eval_set)
+                                   args.eval_set, stride=args.pair_stride)
         metric, key = "mRR on held-out pairs (%)", "mrr"
         table = format_table([(label, scores[n]) for label, n in rows])
     else:
@@ -269,6 +269,9 @@ def add_verbs(sub) -> None:
                    help="registrator override for scoring")
     p.add_argument("--eval-checkpoints", type=int, default=6, help="points of the curve")
     p.add_argument("--max-pairs-per-bin", type=int, default=10)
+    p.add_argument("--pair-stride", type=int, default=1,
+                   help="one target frame every N (as evaluate): spreads the capped pairs "
+                        "over the test bag instead of its first frames")
     p.add_argument("--icp-max-gap", type=int, default=10,
                    help="test bag without poses: pairs up to this many frames apart, scored "
                         "against chained ICP")
