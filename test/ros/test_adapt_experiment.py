@@ -46,4 +46,7 @@ def test_experiment_adapts_swaps_and_scores(sim_bag, start_weights, tmp_path, ca
     assert rc == 0
     again = json.loads((out / "experiment.json").read_text())
     assert again["run"] == data["run"]  # from run.json, written before the first scoring
-    assert again["scores"] == data["scores"] and again["curve_min"] == data["curve_min"]
+    # same pairs, same weights: the same successes (times differ; NaN bins are not equal)
+    assert {k: v["mrr"] for k, v in again["scores"].items()} == {
+        k: v["mrr"] for k, v in data["scores"].items()}
+    assert again["curve_min"] == data["curve_min"]
