@@ -204,11 +204,14 @@ class Registrator:
         score = overlap_scorer(source.keypoints, target.keypoints,
                                self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
         result.overlap = result.first_overlap = score(result.T_target_source)
-        result.timings_ms["overlap"] = _ms(t0)
+        weak = result.overlap < r.yaw_retry_below_overlap
+        if weak:
+            pick_alternative(result, score, r.yaw_switch_margin)  # empties the runner-ups
+        result.alternatives = []
+        result.timings_ms["overlap"] = _ms(t0)  # the runner-ups' scores included
         result.timings_ms["total"] += result.timings_ms["overlap"]
-        if result.overlap >= r.yaw_retry_below_overlap:
+        if not weak or not r.yaw_priors_deg:
             return result
-        pick_alternative(result, score, r.yaw_switch_margin)
 
         def attempt(yaw_deg: float, T_turned_source: np.ndarray) -> RegistrationResult:
             turned = self._describe_prepared(transform_points(T_turned_source, source.points),

@@ -35,9 +35,9 @@ from .matching import sample_indices
 from .pose_fit import count_inliers, refine_pose, residuals, weighted_kabsch
 
 __all__ = ["SC2PCRResult", "compatibility", "consensus_sets", "consensus_weights",
-           "count_inliers", "distinct_runners_up", "estimate_pose", "hard_compatibility_", "leading_eigenvector",
-           "refine_pose", "residuals", "sc2pcr", "second_order_compatibility",
-           "select_seeds", "weighted_kabsch"]
+           "count_inliers", "distinct_runners_up", "estimate_pose", "hard_compatibility_",
+           "leading_eigenvector", "refine_pose", "residuals", "sc2pcr",
+           "second_order_compatibility", "select_seeds", "weighted_kabsch"]
 
 # Rows of the dense NMS fallback per block: bounded temporaries.
 _BLOCK_ELEMENTS = 1 << 20
@@ -224,23 +224,27 @@ class _Clock:
         return self.times
 
 
-def _is_distinct(T: torch.Tensor, others: list[torch.Tensor]) -> bool:
-    """``T`` is more than 2 m or 5 deg from every pose of ``others``."""
-    cos_limit = float(np.cos(np.radians(_DISTINCT_ROTATION_DEG)))
-    for k in others:
-        # cos of the angle of T k^-1 from its trace (trace(A B^T) = sum(A * B))
-        near_rot = (float((T[:3, :3] * k[:3, :3]).sum()) - 1.0) / 2.0 >= cos_limit
-        near_t = float((T[:3, 3] - k[:3, 3]).norm()) <= _DISTINCT_TRANSLATION
-        if near_rot and near_t:
-            return False
-    return True
+def _near(T: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """``(B,) bool``: pose ``b`` is within 2 m and 5 deg of ``T`` (the same answer).
+
+    The batched torch form of :func:`integer_ros.geometry.transform_errors` against the
+    protocol's thresholds: the rotation angle of ``R_b R^T`` from its trace
+    (``trace(A B^T) = sum(A * B)``), the translations directly.
+    """
+    T = T.to(poses.dtype)
+    cos = ((poses[:, :3, :3] * T[:3, :3]).sum(dim=(1, 2)) - 1.0) / 2.0  # (B,)
+    shift = (poses[:, :3, 3] - T[:3, 3]).norm(dim=1)  # (B,)
+    return (cos >= float(np.cos(np.radians(_DISTINCT_ROTATION_DEG)))) & (
+        shift <= _DISTINCT_TRANSLATION)
 
 
 def distinct_runners_up(hyps: torch.Tensor, counts: torch.Tensor, best: torch.Tensor,
                         num: int) -> list[int]:
     """Up to ``num`` hypotheses, by decreasing count, distinct from ``best`` and each other.
 
-    Distinct: translation apart by more than 2 m or rotation by more than 5 deg.
+    Distinct: translation apart by more than 2 m or rotation by more than 5 deg.  Greedy
+    in count order; each pick removes the hypotheses near it in one batched test, so the
+    cost is ``num`` passes over the hypotheses, however many repeat the best pose.
 
     Args:
         hyps: ``(S, 4, 4)`` poses (one centring for all, so translations compare).
@@ -251,14 +255,18 @@ def distinct_runners_up(hyps: torch.Tensor, counts: torch.Tensor, best: torch.Te
     Returns:
         indices into ``hyps``.
     """
+    order = torch.argsort(counts, descending=True, stable=True)
+    order = order[counts[order] >= 3]
+    cands = hyps[order]  # (C, 4, 4)
+    alive = ~_near(best, cands)
     chosen: list[int] = []
-    kept = [best.to(hyps.dtype)]
-    for i in torch.argsort(counts, descending=True, stable=True).tolist():
-        if len(chosen) >= num or counts[i] < 3:
+    while len(chosen) < num:
+        left = torch.nonzero(alive)
+        if len(left) == 0:
             break
-        if _is_distinct(hyps[i], kept):
-            chosen.append(i)
-            kept.append(hyps[i])
+        j = int(left[0, 0])
+        chosen.append(int(order[j]))
+        alive &= ~_near(cands[j], cands)
     return chosen
 
 
@@ -304,7 +312,7 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     others: list[torch.Tensor] = []
     for i in distinct_runners_up(hyps, counts, best, 3 * alternatives):
         refined = refine_pose(hyps[i], src, tgt, cfg.refine_threshold, cfg.refine_iters)
-        if _is_distinct(refined, [T, *others]):
+        if not _near(refined, torch.stack([T, *others])).any():
             others.append(refined)
             if len(others) == alternatives:
                 break

@@ -32,6 +32,7 @@ DEFAULT_PRIORS_DEG = (60.0, 120.0, 180.0, 240.0, 300.0)
 # pairs, session 6): mRR 74.0 -> 80.9, 23 pairs gained, none lost.
 DEFAULT_ALTERNATIVES = 3
 
+
 def pick_alternative(result, score: Callable[[np.ndarray], float], margin: float,
                      T_turned_source: np.ndarray | None = None):
     """Let an SC2-PCR runner-up pose replace ``result``'s pose when it overlaps more.
