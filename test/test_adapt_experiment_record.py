@@ -25,3 +25,13 @@ def test_a_folder_without_checkpoints_is_a_clear_error(tmp_path):
     (tmp_path / "checkpoints").mkdir()
     with pytest.raises(ConfigError, match="no checkpoints"):
         recorded_run(tmp_path)
+
+
+@pytest.mark.parametrize("limit, steps", [(0, []), (1, [100]), (2, [25, 100]),
+                                          (3, [25, 75, 100]), (9, [25, 50, 75, 100])])
+def test_the_checkpoints_scored_are_thinned_evenly_and_keep_the_last(tmp_path, limit, steps):
+    from integer_ros.ros.adapt_experiment import _checkpoints
+
+    for step in (0, 25, 50, 75, 100):
+        (tmp_path / f"adapt-{step:08d}.pt").write_bytes(b"x")
+    assert [int(p.stem.split("-")[1]) for p in _checkpoints(tmp_path, limit)] == steps

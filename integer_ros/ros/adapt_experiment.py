@@ -55,6 +55,8 @@ def _checkpoints(ckpt_dir: Path, limit: int) -> list[Path]:
     found = [p for p in reversed(rotation.checkpoints()) if rotation.step_of(p)]  # not step 0
     if len(found) <= limit:
         return found
+    if limit <= 1:
+        return found[-1:] if limit == 1 else []
     picks = {round(i * (len(found) - 1) / (limit - 1)) for i in range(limit)}
     return [found[i] for i in sorted(picks)]
 
