@@ -1,7 +1,8 @@
 """The ``adapt`` node: unsupervised online adaptation to the LiDAR on a PointCloud2 topic.
 
-Thin by design: the subscription only decodes and thins each scan into the buffer of
-:class:`~integer_ros.adapt.Adapter` (pure, no rclpy); one worker thread trains with the
+Thin by design: the subscription only queues each message; an intake thread decodes and
+thins the scans, in arrival order, into the buffer of :class:`~integer_ros.adapt.Adapter`
+(pure, no rclpy); one worker thread (the main thread under ``main()``) trains with the
 offline trainer's teacher-student step, closes an interval every
 ``adapt.checkpoint_every`` steps (guard, atomic checkpoint, keep the last K) and
 announces accepted checkpoints on ``node.weights_topic``, where the register node
@@ -30,6 +31,7 @@ from .spin import LoopNode, run_node
 from ..heap import trim_heap
 from .stats import period_alarms
 from .params import declare_config
+from .pairing import DropOldestQueue
 from .register_node import WEIGHTS_QOS, input_qos
 
 NODE_NAME = "adapt"
@@ -62,6 +64,14 @@ class AdaptNode(LoopNode, Node):
         self._save_result = (False, "")
 
         n = self.cfg.node
+        # Why an intake thread: rclpy's MultiThreadedExecutor busy-waits while a callback
+        # of a mutually exclusive group runs and a message of that group is ready; thinning
+        # in the callback cost ~18 % of a core in that spin, next to the ~17 % of the thinning
+        # itself, on the two cores the training needs (py-spy of a VLP-16 adaptation).
+        self.intake: DropOldestQueue = DropOldestQueue(max(1, n.reliable_depth))
+        self._intake_thread = threading.Thread(target=self._intake_loop, name="adapt-intake",
+                                               daemon=True)
+        self._intake_thread.start()
         inputs, control, diag = (MutuallyExclusiveCallbackGroup() for _ in range(3))
         self.create_subscription(PointCloud2, "points", self._on_points, input_qos(n),
                                  callback_group=inputs)
@@ -90,6 +100,26 @@ class AdaptNode(LoopNode, Node):
     # ------------------------------------------------------------------ callbacks (fast)
     def _on_points(self, msg: PointCloud2) -> None:
         self._count("scans_received")
+        if self.intake.put(msg) is not None:
+            self.get_logger().warning(
+                f"intake falling behind: dropped the oldest waiting scan ({self.intake.dropped} "
+                f"so far; node.reliable_depth={self.intake.maxsize})",
+                throttle_duration_sec=LOG_THROTTLE_S)
+
+    def _intake_loop(self) -> None:
+        """Decode and buffer the queued scans in arrival order, until the node stops."""
+        while True:
+            msg = self.intake.get(timeout=0.2)
+            if msg is None:
+                if self.intake.closed:
+                    return
+                continue
+            try:
+                self._take(msg)
+            except Exception as err:  # noqa: BLE001 - one bad scan must not end the intake
+                self._bad_message(f"scan failed in the intake: {type(err).__name__}: {err}")
+
+    def _take(self, msg: PointCloud2) -> None:
         try:
             cloud = cloud_from_msg(msg)
         except (CloudFormatError, ValueError, TypeError) as err:
@@ -265,6 +295,7 @@ class AdaptNode(LoopNode, Node):
             "buffer_fill": f"{buf.fill:.3f}",
             "buffer_segments": len(buf.segments()), "evicted_scans": buf.evicted,
             "scans_received": c["scans_received"], "bad_messages": c["bad_messages"],
+            "intake_waiting": len(self.intake), "intake_dropped": self.intake.dropped,
             "last_bad_message": self._last_bad,
             "last_checkpoint": str(Path(a.accepted).resolve()),
             "checkpoints_written": a.checkpoints_written,
@@ -283,6 +314,8 @@ class AdaptNode(LoopNode, Node):
     def destroy_node(self) -> None:
         """Stop the worker after its step, then keep the steps since the last checkpoint
         (guarded; not announced: the graph may already be down)."""
+        self.intake.close()
+        self._intake_thread.join(timeout=5.0)
         if self._join_worker(timeout=SAVE_TIMEOUT_S):
             try:
                 self._close_interval(announce=False)
