@@ -166,8 +166,9 @@ def thin_scan(points: np.ndarray, data: DataConfig, voxel_size: float) -> np.nda
 @dataclass
 class BufferedScan:
     stamp_ns: int
-    points: np.ndarray  # (N, 3) float32, thinned
+    points: np.ndarray  # (N, 3) float32, range-cropped; thinned once ``thinned``
     segment: int  # scans of one segment are consecutive in time; pairs never span two
+    thinned: bool = True
 
 
 class ScanBuffer:
@@ -185,18 +186,34 @@ class ScanBuffer:
         self._segment = 0
         self._lock = Lock()
 
-    def add(self, stamp_ns: int, points: np.ndarray) -> None:
-        """Append a scan; evicts the oldest beyond the caps (the newest always stays)."""
+    def add(self, stamp_ns: int, points: np.ndarray, thinned: bool = True) -> None:
+        """Append a scan; evicts the oldest beyond the caps (the newest always stays).
+
+        ``thinned=False``: :meth:`thin` thins it the first time a pair uses it.
+        """
         with self._lock:
             last = self._scans[-1].stamp_ns if self._scans else None
             if last is not None and not 0 < stamp_ns - last <= self.max_interval_ns:
                 self._segment += 1
-            self._scans.append(BufferedScan(int(stamp_ns), points, self._segment))
+            self._scans.append(BufferedScan(int(stamp_ns), points, self._segment, thinned))
             self._bytes += points.nbytes
             while len(self._scans) > 1 and (len(self._scans) > self.max_scans
                                             or self._bytes > self.max_bytes):
                 self._bytes -= self._scans.popleft().points.nbytes
                 self.evicted += 1
+
+    def thin(self, scan: BufferedScan, fn) -> np.ndarray:
+        """``scan``'s thinned points: ``fn(points)`` the first time (outside the lock; the
+        buffer's byte count follows while the scan is still in it)."""
+        if scan.thinned:
+            return scan.points
+        pts = fn(scan.points)
+        with self._lock:
+            if not scan.thinned:
+                if any(s is scan for s in self._scans):
+                    self._bytes += pts.nbytes - scan.points.nbytes
+                scan.points, scan.thinned = pts, True
+        return scan.points
 
     def __len__(self) -> int:
         with self._lock:
@@ -466,11 +483,22 @@ class Adapter:
 
     # ------------------------------------------------------------------ data
     def add_scan(self, stamp_ns: int, points: np.ndarray) -> int:
-        """Thin a raw ``(N, 3)`` scan and buffer it; returns the points kept (0: none)."""
-        pts = thin_scan(points, self.cfg.data, self.cfg.adapt.store_voxel_size)
+        """Range-crop a raw ``(N, 3)`` scan and buffer it; returns the points kept (0: none).
+
+        The thinning of :func:`thin_scan` waits until a pair uses the scan: a step uses
+        2-3 scans while ~25 arrive at 10 Hz, and thinning them all on arrival took a third
+        of a core from the training (VLP-16, this 2-core CPU).
+        """
+        d = self.cfg.data
+        pts = prepare_points(points, d.min_range, d.max_range, max_points=len(points) or 1)
         if len(pts):
-            self.buffer.add(stamp_ns, pts)
+            self.buffer.add(stamp_ns, pts, thinned=self.cfg.adapt.store_voxel_size <= 0)
         return len(pts)
+
+    def _points(self, scan: BufferedScan) -> np.ndarray:
+        """The scan as thin_scan leaves it (thinned here, once)."""
+        size = self.cfg.adapt.store_voxel_size
+        return self.buffer.thin(scan, lambda p: voxel_downsample(p, size)[0])
 
     @property
     def step(self) -> int:
@@ -510,8 +538,8 @@ class Adapter:
 
         g = self.cfg.motion_gate
         probe = self.buffer.after(source, g.probe_gap) if needs_probe(gap, g) else None
-        return ScanPair(source.points, target.points, gap=gap,
-                        probe=None if probe is None else probe.points,
+        return ScanPair(self._points(source), self._points(target), gap=gap,
+                        probe=None if probe is None else self._points(probe),
                         probe_gap=g.probe_gap if probe is not None else 0)
 
     def interval_due(self) -> bool:

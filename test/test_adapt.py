@@ -76,6 +76,35 @@ def test_thin_scan_crops_and_voxelises_like_the_frame_store():
     assert len(thin_scan(pts, DataConfig(min_range=2.0), 0.0)) == 500
 
 
+def test_a_scan_is_thinned_once_when_a_pair_first_uses_it_as_thin_scan_would():
+    rng = np.random.default_rng(1)
+    raw = rng.uniform(-30, 30, (4000, 3)).astype(np.float32)
+    data = DataConfig(min_range=2.0, max_range=40.0)
+    buf = ScanBuffer(max_scans=2, max_mb=10.0, max_interval_s=1.0)
+    buf.add(0, raw, thinned=False)
+    buf.add(NS // 10, raw.copy(), thinned=False)
+    source, target = buf.pick(1, 1, 1, rng)[0]
+    assert not source.thinned and buf.megabytes == 2 * raw.nbytes / 2**20
+    calls = []
+
+    def thin(p):
+        calls.append(len(p))
+        return thin_scan(p, data, 2.0)
+
+    out = buf.thin(source, thin)
+    assert np.array_equal(out, thin_scan(raw, data, 2.0)) and len(out) < len(raw)
+    assert buf.thin(source, thin) is out and calls == [len(raw)]  # once
+    assert buf.megabytes == (raw.nbytes + out.nbytes) / 2**20  # the byte count follows
+    buf.add(2 * NS // 10, raw.copy(), thinned=False)  # evicts the source
+    before = buf.megabytes
+    buf.thin(target, thin)  # still buffered: counted
+    assert buf.megabytes == before - (raw.nbytes - out.nbytes) / 2**20
+    evicted = BufferedScan(0, raw, 0, thinned=False)
+    before = buf.megabytes
+    buf.thin(evicted, thin)  # no longer in the buffer: its bytes are not counted
+    assert buf.megabytes == before and evicted.thinned
+
+
 def test_gap_ramps_over_teacher_student_steps_capped_by_the_buffer():
     cfg = load_adapt_config(None, ["pairs.gap_min=1", "pairs.gap_max=5",
                                    "teacher_student.steps=11"])
