@@ -1,6 +1,7 @@
 """adapt-experiment --score-only: what it knows of a run whose folder has no run.json."""
 
 import os
+import time
 
 import pytest
 
@@ -35,3 +36,37 @@ def test_the_checkpoints_scored_are_thinned_evenly_and_keep_the_last(tmp_path, l
     for step in (0, 25, 50, 75, 100):
         (tmp_path / f"adapt-{step:08d}.pt").write_bytes(b"x")
     assert [int(p.stem.split("-")[1]) for p in _checkpoints(tmp_path, limit)] == steps
+
+
+@pytest.mark.parametrize("nice", ["idle", "7"])
+def test_the_register_node_can_be_lowered_to_idle_or_a_niceness(nice):
+    import subprocess
+    import sys
+
+    from integer_ros.ros.adapt_experiment import lower_priority
+
+    child = subprocess.Popen([sys.executable, "-c", "import threading, time; "
+                              "threading.Thread(target=time.sleep, args=(30,)).start()"])
+    try:
+        time.sleep(0.5)  # its second thread runs
+        lower_priority(child.pid, nice)
+        tids = [int(t) for t in os.listdir(f"/proc/{child.pid}/task")]
+        assert len(tids) == 2
+        for tid in tids:
+            if nice == "idle":
+                assert os.sched_getscheduler(tid) == os.SCHED_IDLE
+            else:
+                assert os.getpriority(os.PRIO_PROCESS, tid) == 7
+    finally:
+        child.kill()
+        child.wait()
+
+
+def test_a_bad_priority_is_refused_by_the_parser():
+    import argparse
+
+    from integer_ros.ros.adapt_experiment import _nice
+
+    assert _nice("idle") == "idle" and _nice("19") == "19"
+    with pytest.raises(argparse.ArgumentTypeError):
+        _nice("high")

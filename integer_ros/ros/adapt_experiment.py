@@ -47,6 +47,22 @@ def _write_params(path: Path, node: str, params: dict) -> Path:
     return path
 
 
+def lower_priority(pid: int, nice: str) -> None:
+    """Every thread of ``pid`` to ``nice``: a niceness (0: left alone), or ``idle`` for
+    SCHED_IDLE, which runs only on a core nothing else wants (no root needed)."""
+    if nice in ("", "0"):
+        return
+    for task in Path(f"/proc/{pid}/task").iterdir() if Path(f"/proc/{pid}/task").is_dir() else []:
+        tid = int(task.name)
+        try:
+            if nice == "idle":
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+            else:
+                os.setpriority(os.PRIO_PROCESS, tid, int(nice))
+        except ProcessLookupError:  # a thread that just ended
+            pass
+
+
 def _checkpoints(ckpt_dir: Path, limit: int) -> list[Path]:
     """Checkpoints after step 0, oldest first, thinned evenly to ``limit`` (the last always in)."""
     from ..adapt import CheckpointRotation
@@ -79,9 +95,10 @@ def run_nodes(args: argparse.Namespace, out: Path) -> dict:
                                                       "node.qos=reliable", *args.register_set])
         register = NodeProcess(write_params_file(out / "register_params.yaml", rcfg),
                                out / "register.log", env=env)
-        if args.register_nice:  # before its threads start: they inherit the niceness
-            os.setpriority(os.PRIO_PROCESS, register.proc.pid, args.register_nice)
+        lower_priority(register.proc.pid, args.register_nice)  # threads started later inherit
     _wait_first_checkpoint(adapt, out / "checkpoints", args.ready_timeout)
+    if register is not None:  # and any thread that started before the call above
+        lower_priority(register.proc.pid, args.register_nice)
     play = subprocess.Popen([sys.executable, "-m", "integer_ros", "play", str(args.adapt_bag),
                              "--loop", "--rate", str(args.rate), "--topics", "/points",
                              "--qos", "reliable", "--quiet"], env=env,
@@ -249,6 +266,12 @@ def run_adapt_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _nice(text: str) -> str:
+    if text == "idle" or (text.lstrip("-").isdigit() and 0 <= int(text) <= 19):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: 'idle' or a niceness 0-19")
+
+
 def add_verbs(sub) -> None:
     p = sub.add_parser("adapt-experiment", help="adapt to a new sensor from a bag; before/after",
                        description=__doc__.split("\n\n")[0])
@@ -264,9 +287,10 @@ def add_verbs(sub) -> None:
     p.add_argument("--no-register", dest="register", action="store_false",
                    help="no register node beside the adapt node")
     p.add_argument("--register-set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--register-nice", type=int, default=10,
-                   help="niceness of the register node: it shows the hand-over, the CPU is "
-                        "the adapt node's (0: as this process)")
+    p.add_argument("--register-nice", default="idle", type=_nice,
+                   help="priority of the register node: it shows the hand-over, the CPU is "
+                        "the adapt node's. 'idle' (SCHED_IDLE: only CPU the rest leaves "
+                        "idle), or a niceness 1-19 (0: as this process)")
     p.add_argument("--eval-set", action="append", default=[], metavar="KEY=VALUE",
                    help="registrator override for scoring")
     p.add_argument("--eval-checkpoints", type=int, default=6, help="points of the curve")
