@@ -9,6 +9,7 @@ from integer_ros.pointcloud2 import cloud_from_msg
 from integer_ros.ros.harness import Recorder
 from integer_ros.ros.msgs import cloud_to_msg
 from ros_helpers import FAST, merge, read_clouds, reliable, wait_ready, wait_until
+from test_ros_adapt import start_weights  # noqa: F401 - the fixture
 
 pytestmark = pytest.mark.ros
 NS = 1_000_000_000
@@ -91,3 +92,38 @@ def test_fuzz_corpus_through_the_register_node(sim_sequence, graph, start_node):
                node)
     assert run.diagnostics["worker_errors"] == "0" and node.alive()
     assert node.stop() == 0
+
+
+def test_fuzz_corpus_through_the_adapt_node(graph, ros_env, tmp_path, start_weights):
+    """The adapt node's intake thread counts every bad message and buffers the rest."""
+    from sensor_msgs.msg import PointCloud2
+
+    from test_ros_adapt import READY_S, TINY, AdaptProcess, Diag
+
+    params = merge(TINY, {"model": {"checkpoint": str(start_weights)},
+                          "adapt": {"out_dir": str(tmp_path / "out"), "min_scans": 1000,
+                                    "buffer_max_scans": 1000},  # no training: intake only
+                          "node": {"qos": "reliable", "reliable_depth": 1000}})
+    adapt = AdaptProcess(params, tmp_path / "adapt.log", ros_env)
+    try:
+        diag = Diag(graph, adapt)
+        diag.until(lambda v: True, "the adapt node", READY_S)
+        pub = graph.node.create_publisher(PointCloud2, "/points", reliable(1000))
+        wait_until(lambda: pub.get_subscription_count() >= 1, 30, "its subscription", adapt)
+        msgs = [m for m in (_to_ros(c, 100 + k) for k, c in enumerate(
+            corpus(N_MESSAGES, seed=89, ros_only=True))) if m is not None]
+        expected_bad = sum(_is_bad(m) for m in msgs)  # at least: also none in range
+        for m in msgs:
+            pub.publish(m)
+        d = diag.until(lambda v: int(v["scans_received"]) == len(msgs)
+                       and v["intake_waiting"] == "0", "the whole corpus taken in")
+        d = diag.fresh()  # the last scan's outcome is in
+        bad, kept = int(d["bad_messages"]), int(d["buffer_scans"])
+        print(f"{len(msgs)} messages: {bad} bad (decoder: {expected_bad}), {kept} buffered")
+        assert bad >= expected_bad and kept >= 1 and bad + kept == len(msgs)
+        assert d["intake_dropped"] == "0" and d["worker_errors"] == "0" and adapt.alive()
+        assert adapt.stop() == 0
+        assert "Traceback" not in adapt.log_path.read_text()
+    finally:
+        if adapt.alive():
+            adapt.stop()
