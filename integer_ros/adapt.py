@@ -159,8 +159,17 @@ def load_adapt_config(path: str | Path | None = None,
 
 def thin_scan(points: np.ndarray, data: DataConfig, voxel_size: float) -> np.ndarray:
     """What the offline frame store keeps of a scan: range crop, one point per voxel."""
-    pts = prepare_points(points, data.min_range, data.max_range, max_points=len(points) or 1)
-    return voxel_downsample(pts, voxel_size)[0] if voxel_size > 0 else pts
+    return thin_cropped(crop_scan(points, data), voxel_size)
+
+
+def crop_scan(points: np.ndarray, data: DataConfig) -> np.ndarray:
+    """The first half of :func:`thin_scan`: finite, range-cropped float32 points."""
+    return prepare_points(points, data.min_range, data.max_range, max_points=len(points) or 1)
+
+
+def thin_cropped(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """The second half of :func:`thin_scan`: one point per voxel (0: all of them)."""
+    return voxel_downsample(points, voxel_size)[0] if voxel_size > 0 else points
 
 
 @dataclass
@@ -489,8 +498,7 @@ class Adapter:
         2-3 scans while ~25 arrive at 10 Hz, and thinning them all on arrival took a third
         of a core from the training (VLP-16, this 2-core CPU).
         """
-        d = self.cfg.data
-        pts = prepare_points(points, d.min_range, d.max_range, max_points=len(points) or 1)
+        pts = crop_scan(points, self.cfg.data)
         if len(pts):
             self.buffer.add(stamp_ns, pts, thinned=self.cfg.adapt.store_voxel_size <= 0)
         return len(pts)
@@ -498,7 +506,7 @@ class Adapter:
     def _points(self, scan: BufferedScan) -> np.ndarray:
         """The scan as thin_scan leaves it (thinned here, once)."""
         size = self.cfg.adapt.store_voxel_size
-        return self.buffer.thin(scan, lambda p: voxel_downsample(p, size)[0])
+        return self.buffer.thin(scan, lambda p: thin_cropped(p, size))
 
     @property
     def step(self) -> int:

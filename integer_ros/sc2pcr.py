@@ -255,6 +255,8 @@ def distinct_runners_up(hyps: torch.Tensor, counts: torch.Tensor, best: torch.Te
     Returns:
         indices into ``hyps``.
     """
+    if num <= 0:  # the default: no sort, no nearness test on every call
+        return []
     order = torch.argsort(counts, descending=True, stable=True)
     order = order[counts[order] >= 3]
     cands = hyps[order]  # (C, 4, 4)

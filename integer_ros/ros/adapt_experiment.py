@@ -52,8 +52,11 @@ def lower_priority(pid: int, nice: str) -> None:
     SCHED_IDLE, which runs only on a core nothing else wants (no root needed)."""
     if nice in ("", "0"):
         return
-    for task in Path(f"/proc/{pid}/task").iterdir() if Path(f"/proc/{pid}/task").is_dir() else []:
-        tid = int(task.name)
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except FileNotFoundError:  # the process has ended
+        return
+    for tid in tids:
         try:
             if nice == "idle":
                 os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
@@ -267,7 +270,7 @@ def run_adapt_experiment(args: argparse.Namespace) -> int:
 
 
 def _nice(text: str) -> str:
-    if text == "idle" or (text.lstrip("-").isdigit() and 0 <= int(text) <= 19):
+    if text == "idle" or (text.isdigit() and int(text) <= 19):
         return text
     raise argparse.ArgumentTypeError(f"{text!r}: 'idle' or a niceness 0-19")
 
