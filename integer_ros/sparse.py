@@ -50,17 +50,32 @@ _MIN_PAIR_CHANNELS = 8
 
 
 class _PairMatmul(torch.autograd.Function):
-    """``out[o] += feats[i] @ weight[tap]`` for every pair, plus an optional identity tap."""
+    """``out[o] += feats[i] @ weight[tap]`` for every pair, plus an optional identity tap.
+
+    Two ways to sum the per-pair products into their output rows, chosen by torch's
+    intra-op threads (real KITTI scan, shipped widths, this 2-core CPU):
+
+    - one ``index_add_`` per tap: a serial scatter, the faster one at 1 thread (the
+      stacked way's CSR costs more to build than its product saves there);
+    - the products of all taps stacked, then one sparse CSR product
+      (:meth:`Pairs.output_sum`) that sums in parallel over the output rows: at 2
+      threads a forward with its maps built takes 142 ms instead of 158.
+
+    The backward scatters tap by tap (stacking measured no faster there).
+    """
 
     @staticmethod
     def forward(ctx, feats: torch.Tensor, weight: torch.Tensor,  # type: ignore[override]
                 pairs: Pairs, m_out: int, identity_tap: int | None) -> torch.Tensor:
-        if identity_tap is not None:
-            out = feats @ weight[identity_tap]  # (M, C_out): every row reads itself
+        if torch.get_num_threads() > 1:
+            out = _stacked_pair_sum(feats, weight, pairs, m_out)
+            if identity_tap is not None:  # every row reads itself: one plain matmul
+                out = torch.addmm(out, feats, weight[identity_tap])
         else:
-            out = feats.new_zeros(m_out, weight.shape[2])
-        for tap, i, o in pairs:
-            out.index_add_(0, o, feats.index_select(0, i) @ weight[tap])
+            out = (feats @ weight[identity_tap] if identity_tap is not None
+                   else feats.new_zeros(m_out, weight.shape[2]))
+            for tap, i, o in pairs:
+                out.index_add_(0, o, feats.index_select(0, i) @ weight[tap])
         ctx.save_for_backward(feats, weight)
         ctx.pairs, ctx.identity_tap = pairs, identity_tap
         return out
@@ -70,20 +85,35 @@ class _PairMatmul(torch.autograd.Function):
     def backward(ctx, grad_out: torch.Tensor):  # type: ignore[override]
         feats, weight = ctx.saved_tensors
         need_feats, need_weight = ctx.needs_input_grad[:2]
-        grad_feats = torch.zeros_like(feats) if need_feats else None
-        grad_weight = torch.zeros_like(weight) if need_weight else None
-        if ctx.identity_tap is not None:
-            if need_feats:
-                grad_feats = grad_out @ weight[ctx.identity_tap].T
-            if need_weight:
+        grad_feats = grad_weight = None
+        pairs = ctx.pairs
+        if need_feats:
+            grad_feats = (grad_out @ weight[ctx.identity_tap].T if ctx.identity_tap is not None
+                          else torch.zeros_like(feats))
+            for tap, i, o in pairs:
+                grad_feats.index_add_(0, i, grad_out.index_select(0, o) @ weight[tap].T)
+        if need_weight:
+            grad_weight = torch.zeros_like(weight)
+            if ctx.identity_tap is not None:
                 grad_weight[ctx.identity_tap] = feats.T @ grad_out
-        for tap, i, o in ctx.pairs:
-            g = grad_out.index_select(0, o)  # (P, C_out)
-            if need_feats:
-                grad_feats.index_add_(0, i, g @ weight[tap].T)
-            if need_weight:
-                grad_weight[tap] = feats.index_select(0, i).T @ g
+            for tap, i, o in pairs:
+                grad_weight[tap] = feats.index_select(0, i).T @ grad_out.index_select(0, o)
         return grad_feats, grad_weight, None, None, None
+
+
+def _stacked_pair_sum(feats: torch.Tensor, weight: torch.Tensor, pairs: Pairs,
+                      m_out: int) -> torch.Tensor:
+    """The taps' products stacked ``(P, C_out)``, summed into ``(m_out, C_out)`` by CSR."""
+    if not pairs:
+        return feats.new_zeros(m_out, weight.shape[2])
+    if not isinstance(pairs, Pairs):
+        pairs = Pairs(pairs)
+    stack = feats.new_empty(pairs.num_pairs(), weight.shape[2])
+    start = 0
+    for tap, i, _ in pairs:
+        torch.mm(feats.index_select(0, i), weight[tap], out=stack[start:start + len(i)])
+        start += len(i)
+    return pairs.output_sum(m_out, stack.dtype) @ stack
 
 
 def pair_matmul(feats: torch.Tensor, weight: torch.Tensor, pairs: Pairs, m_out: int,

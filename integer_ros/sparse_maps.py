@@ -19,6 +19,7 @@ tap, output rows ascending), so the convs sum in the same order as before this d
 
 from __future__ import annotations
 
+import warnings
 from itertools import product
 from typing import Sequence
 
@@ -26,8 +27,66 @@ import torch
 
 from .sparse_tensor import SparseTensor, _check_kernel, coord_index, hits_table
 
-# One entry per kernel tap with at least one pair: (tap, input rows, output rows).
-Pairs = list[tuple[int, torch.Tensor, torch.Tensor]]
+
+class Pairs(list):
+    """One entry per kernel tap with at least one pair: ``(tap, input rows, output rows)``.
+
+    A plain list of those tuples that also builds, once, the sum a pair conv needs:
+    :meth:`output_sum` is a sparse CSR matrix of ones that adds the stacked per-pair
+    products of all taps into their output rows in one sparse-dense product.  At 2
+    threads on this CPU that is ~5x faster than one ``index_add_`` per tap (a serial
+    scatter; the CSR product runs in parallel over the output rows).  Each row sums its
+    taps in list order.
+    """
+
+    __slots__ = ("_sums",)
+
+    def __init__(self, entries=()) -> None:
+        super().__init__(entries)
+        self._sums: dict[tuple, torch.Tensor] = {}
+
+    def num_pairs(self) -> int:
+        """Pairs over all taps: the rows of the stacked per-pair products."""
+        return sum(len(o) for _, _, o in self)
+
+    def output_sum(self, num_rows: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """``(num_rows, num_pairs)`` CSR of ones: row r sums the stacked pairs into output r."""
+        key = (num_rows, dtype)
+        if key not in self._sums:
+            self._sums[key] = _csr_sum([o for _, _, o in self], num_rows, dtype)
+        return self._sums[key]
+
+
+def _csr_sum(rows: list[torch.Tensor], num_rows: int, dtype: torch.dtype) -> torch.Tensor:
+    """CSR ``(num_rows, P)`` of ones that sums ``P`` stacked pairs into their rows.
+
+    ``rows[t]`` are the receiving rows of the pairs of the t-th entry (unique within an
+    entry); they are stacked in entry order.  Row r's columns come out in entry order:
+    each entry takes the next free slot of each of its rows (no sort).
+    """
+    device = rows[0].device if rows else torch.device("cpu")
+    stacked = torch.cat(rows) if rows else torch.zeros(0, dtype=torch.int64, device=device)
+    # int32 indices take the MKL kernel on CPU (3x faster than int64 here)
+    index_dtype = torch.int32 if len(stacked) < 2**31 else torch.int64
+    crow = torch.zeros(num_rows + 1, dtype=torch.int64, device=device)
+    crow[1:] = torch.cumsum(torch.bincount(stacked, minlength=num_rows), 0)
+    free = crow[:-1].clone()  # next free slot of each row
+    cols = torch.empty(len(stacked), dtype=index_dtype, device=device)
+    start = 0
+    for r in rows:
+        slot = free[r]
+        cols[slot] = torch.arange(start, start + len(r), dtype=index_dtype, device=device)
+        free[r] = slot + 1  # rows are unique within an entry
+        start += len(r)
+    if not torch.equal(free, crow[1:]):
+        raise ValueError("a row receives two pairs of one tap: not a kernel map")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "CSR support is in beta state"
+        return torch.sparse_csr_tensor(crow.to(index_dtype), cols,
+                                       torch.ones(len(stacked), dtype=dtype, device=device),
+                                       size=(num_rows, len(stacked)), check_invariants=False)
+
+
 Hits = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
 
 # Taps of a k3 transposed conv in the order the parity groups of upsample_map visit them.
@@ -186,8 +245,8 @@ def _pairs_from_hits(rows: torch.Tensor, taps: torch.Tensor, found: torch.Tensor
     perm = torch.sort(rank * num_rows + rows).indices  # unique keys: any sort is stable
     counts = torch.bincount(rank, minlength=num_taps).tolist()
     names = range(num_taps) if order is None else order
-    return [(int(t), i, o) for t, i, o, c in
-            zip(names, found[perm].split(counts), rows[perm].split(counts), counts) if c]
+    return Pairs((int(t), i, o) for t, i, o, c in
+                 zip(names, found[perm].split(counts), rows[perm].split(counts), counts) if c)
 
 
 def _pairs_from_table(table: torch.Tensor, m_in: int, taps: Sequence[int]) -> Pairs:
@@ -196,8 +255,8 @@ def _pairs_from_table(table: torch.Tensor, m_in: int, taps: Sequence[int]) -> Pa
     cols, rows = valid.T.nonzero(as_tuple=True)  # grouped by column
     counts = valid.sum(0).tolist()
     ins = table.view(-1)[rows * table.shape[1] + cols]
-    return [(int(tap), i, o) for tap, i, o in zip(taps, ins.split(counts), rows.split(counts))
-            if len(o)]
+    return Pairs((int(tap), i, o) for tap, i, o in
+                 zip(taps, ins.split(counts), rows.split(counts)) if len(o))
 
 
 def stride1_pairs(x: SparseTensor, kernel_size: int) -> Pairs:
@@ -206,7 +265,7 @@ def stride1_pairs(x: SparseTensor, kernel_size: int) -> Pairs:
         half = kernel_size**3 // 2
         first = _pairs_from_hits(*_half_hits(x, kernel_size), len(x), half)
         # tap t reads row i into row o, so the mirrored tap reads row o into row i
-        return first + [(2 * half - t, o, i) for t, i, o in first]
+        return Pairs(first + [(2 * half - t, o, i) for t, i, o in first])
 
     return x.cache.get((x.level, kernel_size, "s1_pairs"), build)  # type: ignore[return-value]
 
@@ -232,7 +291,7 @@ def upsample_pairs(x: SparseTensor, out: SparseTensor) -> Pairs:
         if down is not None and down[0] is x.coords:
             coarse, taps, fine = down[1]
             return _pairs_from_hits(fine, taps, coarse, len(out), 27, _UP_TAP_ORDER)
-        pairs: Pairs = []
+        pairs = Pairs()
         for rows, taps, table in upsample_map(x, out):
             pairs += [(t, i, rows[o]) for t, i, o in
                       _pairs_from_table(table, len(x), taps.tolist())]

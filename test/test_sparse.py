@@ -54,11 +54,20 @@ def dense_tr_weight(w: torch.Tensor) -> torch.Tensor:
     return w.view(3, 3, 3, w.shape[1], w.shape[2]).permute(3, 4, 0, 1, 2)
 
 
+@pytest.fixture(params=[1, 2], ids=["1thread", "2threads"])
+def torch_threads(request):
+    """Both ways of the pair conv's sum: per-tap index_add_ (1 thread), stacked CSR (2)."""
+    saved = torch.get_num_threads()
+    torch.set_num_threads(request.param)
+    yield request.param
+    torch.set_num_threads(saved)
+
+
 @pytest.mark.parametrize("algorithm", ["pairs", "table"])
 @pytest.mark.parametrize("kernel_size,stride,lo", [(3, 1, -4), (5, 1, -4), (3, 2, -4),
                                                     (3, 1, -1001), (3, 2, -1000),
                                                     (1, 1, 0)])
-def test_conv_matches_dense(kernel_size, stride, lo, algorithm):
+def test_conv_matches_dense(kernel_size, stride, lo, algorithm, torch_threads):
     coords = random_coords(1, lo)
     feats = torch.randn(len(coords), C_IN, requires_grad=True)
     conv = SparseConv3d(C_IN, C_OUT, kernel_size, stride=stride, bias=True)
@@ -92,7 +101,7 @@ def test_conv_matches_dense(kernel_size, stride, lo, algorithm):
 
 @pytest.mark.parametrize("algorithm", ["pairs", "table"])
 @pytest.mark.parametrize("lo,independent", [(-4, False), (-4, True), (-1000, False)])
-def test_transposed_conv_matches_dense(lo, independent, algorithm):
+def test_transposed_conv_matches_dense(lo, independent, algorithm, torch_threads):
     fine = random_coords(2, lo)
     if independent:  # coarse voxels unrelated to the fine ones: lookups may miss the box
         coarse = random_coords(3, lo // 2, side=SIDE // 2, occupancy=0.5)
@@ -266,3 +275,28 @@ def test_pairs_are_the_per_tap_lookup_in_order(shuffle):
     assert_same_pairs(turned, looked_up)
     assert sum(len(o) for _, _, o in turned) == sum(len(o) for _, _, o in
                                                     downsample_pairs(x, 3))
+
+
+def test_output_sum_adds_every_pair_once_in_tap_order():
+    """The CSR of the stacked pair sum: row r reads its pairs of every tap, in list order."""
+    from integer_ros.sparse_maps import Pairs
+
+    pairs = Pairs([(0, torch.tensor([5, 6, 7]), torch.tensor([0, 2, 3])),
+                   (4, torch.tensor([1, 2]), torch.tensor([2, 3])),
+                   (9, torch.tensor([0]), torch.tensor([2]))])
+    csr = pairs.output_sum(5)
+    assert pairs.num_pairs() == 6 and csr.shape == (5, 6)
+    assert csr.crow_indices().tolist() == [0, 1, 1, 4, 6, 6]
+    assert csr.col_indices().tolist() == [0, 1, 3, 5, 2, 4]
+    assert pairs.output_sum(5) is csr  # built once
+    stacked = torch.arange(12.0).view(6, 2)
+    want = torch.zeros(5, 2).index_add_(0, torch.tensor([0, 2, 3, 2, 3, 2]), stacked)
+    assert torch.equal(csr @ stacked, want)
+
+
+def test_output_sum_refuses_a_row_twice_in_one_tap():
+    from integer_ros.sparse_maps import Pairs
+
+    pairs = Pairs([(0, torch.tensor([1, 2]), torch.tensor([3, 3]))])
+    with pytest.raises(ValueError, match="two pairs of one tap"):
+        pairs.output_sum(4)
