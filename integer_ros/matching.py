@@ -67,7 +67,10 @@ def _nearest(query: torch.Tensor, base: torch.Tensor, k: int) -> tuple[torch.Ten
         q = query[start:start + rows]  # (n, C)
         score = (q - mean) @ base_c.T  # (n, M)
         score -= half_sq
-        idx = torch.topk(score, k, dim=1).indices  # (n, k)
+        # k = 1: max is 2.4x faster than topk here (5000 x 5000, 2 threads) and picks
+        # the same row (the first of equal maxima)
+        idx = (score.max(dim=1, keepdim=True).indices if k == 1
+               else torch.topk(score, k, dim=1).indices)  # (n, k)
         # The exact distance of the few chosen pairs, not the expanded one.
         picked = base.index_select(0, idx.reshape(-1)).view(*idx.shape, -1)  # (n, k, C)
         dist = torch.linalg.vector_norm(q[:, None, :] - picked, dim=2)  # (n, k)

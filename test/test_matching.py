@@ -91,7 +91,12 @@ def test_unnormalised_fpfh_like_features_numpy():
 
 
 def test_large_problem_runs_in_bounded_chunks(monkeypatch):
-    """5000 x 30000 would be a 600 MB similarity matrix at once; chunks stay <= 64 MB."""
+    """5000 x 30000 would be a 600 MB similarity matrix at once; chunks stay <= 64 MB.
+
+    The spy sits on topk, which the topk mode calls per chunk (one_way takes the max of
+    the same chunks); the one-way matches are then checked against brute force and
+    against the topk mode's first column.
+    """
     rng = np.random.default_rng(5)
     src, tgt = random_feats(rng, 5000), random_feats(rng, 30000)
     biggest = []
@@ -102,9 +107,11 @@ def test_large_problem_runs_in_bounded_chunks(monkeypatch):
         return real_topk(x, *args, **kwargs)
 
     monkeypatch.setattr(matching.torch, "topk", spy)
+    _, top2, _ = match_features(src, tgt, mode="topk", topk=2)
+    assert len(biggest) > 1 and max(biggest) <= matching._CHUNK_ELEMENTS
     src_idx, tgt_idx, _ = match_features(src, tgt)
     assert len(src_idx) == 5000
-    assert max(biggest) <= matching._CHUNK_ELEMENTS
+    assert torch.equal(tgt_idx, top2.view(5000, 2)[:, 0])
     rows = torch.arange(0, 5000, 97)
     nn, _ = brute_force(src[rows], tgt)
     assert torch.equal(tgt_idx[rows], nn)
