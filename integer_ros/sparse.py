@@ -16,7 +16,9 @@ kept as a neighbour table ``(M_out, K)`` whose missing entries point at an appen
 row, and runs one of two ways:
 
 - ``"table"``: gather ``(M_out, K * C_in)`` and one matmul; few large kernels (GPU);
-- ``"pairs"``: per tap, gather the existing (input, output) pairs, matmul, scatter-add.
+- ``"pairs"``: per tap, gather the existing (input, output) pairs and matmul; the
+  products go into their output rows by a scatter-add per tap (1 thread) or, stacked,
+  by one sparse CSR product (2+ threads, :class:`~integer_ros.sparse_maps.Pairs`).
   LiDAR voxels have only ~30 % of their 27 neighbours, so on CPU this does a third of the
   work and ~4x less memory traffic than the table path.
 
