@@ -17,8 +17,15 @@
 #                  probe ~0.3 s) x 1200 = 69 min of step time, 71 min wall, RSS ~1.4 GB flat
 #   caching 1211 scans once ~2 min, plots, checkpoints and snapshots ~2 min
 # -> about 1 h 40 - 2 h 20.  Kill it any time and rerun with --resume.
-# The shipped weights ran stage 2 alone from the session-2 run's stage-1 teacher
-# (--set model.checkpoint=RUN/teacher_sti.pt --set sti.enabled=false), 71 min.
+# The shipped weights then ran stage 2 a second time, from this run's student (session 8:
+# validation mRR 62.6 -> 67.9 on sim 06 + 07, 354 pairs), 2.4 s/step x 900 = 37 min:
+#   integer-ros train --config config/train_kitti.yaml --set model.checkpoint=RUN/student.pt \
+#     --set sti.enabled=false --set seed=2 --set teacher_student.steps=900 \
+#     --set pairs.ramp_steps=100 --set teacher_student.optim.lr=0.0003 \
+#     --set log.snapshot_every=150 --out RUN2
+# so the whole recipe is about 2 h 20 - 3 h here.  (The first run's stage 2 started from
+# the session-2 run's stage-1 teacher: --set model.checkpoint=RUN/teacher_sti.pt
+# --set sti.enabled=false, 71 min.)
 # On a CUDA GPU (--device cuda) raise the schedule from the same command, e.g.
 #   --set sti.steps=20000 --set teacher_student.steps=20000 --set pairs.batch_size=4
 seed: 0
