@@ -29,11 +29,10 @@ from .config import (QOS_CHOICES, DataConfig, MatchingConfig, ModelConfig, SC2PC
                      load_config)
 from .config import require as _check
 from .errors import CheckpointError, ConfigError
-from .preprocess import prepare_points, voxel_downsample
 from .train.config import (ABContConfig, FGCConfig, FramesConfig, LogConfig, MDSConfig,
                            MotionGateConfig, PairsConfig, PBSAConfig, RegLossConfig, STIConfig,
                            TeacherStudentConfig, TrainConfig)
-from .train.data import draw_gaps, pair_starts, ramp_gap, step_rng
+from .train.data import crop_scan, draw_gaps, pair_starts, ramp_gap, step_rng, thin_cropped
 
 ADAPT_STREAM = 22  # rng stream of the buffer's pair picks (data.py: 1, 2; step.py: 12)
 PREFIX, SUFFIX = "adapt-", ".pt"
@@ -159,17 +158,7 @@ def load_adapt_config(path: str | Path | None = None,
 
 def thin_scan(points: np.ndarray, data: DataConfig, voxel_size: float) -> np.ndarray:
     """What the offline frame store keeps of a scan: range crop, one point per voxel."""
-    return thin_cropped(crop_scan(points, data), voxel_size)
-
-
-def crop_scan(points: np.ndarray, data: DataConfig) -> np.ndarray:
-    """The first half of :func:`thin_scan`: finite, range-cropped float32 points."""
-    return prepare_points(points, data.min_range, data.max_range, max_points=len(points) or 1)
-
-
-def thin_cropped(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """The second half of :func:`thin_scan`: one point per voxel (0: all of them)."""
-    return voxel_downsample(points, voxel_size)[0] if voxel_size > 0 else points
+    return thin_cropped(crop_scan(points, data.min_range, data.max_range), voxel_size)
 
 
 @dataclass
@@ -498,7 +487,7 @@ class Adapter:
         2-3 scans while ~25 arrive at 10 Hz, and thinning them all on arrival took a third
         of a core from the training (VLP-16, this 2-core CPU).
         """
-        pts = crop_scan(points, self.cfg.data)
+        pts = crop_scan(points, self.cfg.data.min_range, self.cfg.data.max_range)
         if len(pts):
             self.buffer.add(stamp_ns, pts, thinned=self.cfg.adapt.store_voxel_size <= 0)
         return len(pts)

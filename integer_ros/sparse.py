@@ -17,8 +17,9 @@ row, and runs one of two ways:
 
 - ``"table"``: gather ``(M_out, K * C_in)`` and one matmul; few large kernels (GPU);
 - ``"pairs"``: per tap, gather the existing (input, output) pairs and matmul; the
-  products go into their output rows by a scatter-add per tap (1 thread) or, stacked,
-  by one sparse CSR product (2+ threads, :class:`~integer_ros.sparse_maps.Pairs`).
+  products go into their output rows by a scatter-add per tap (1 thread, training) or,
+  stacked, by one sparse CSR product (inference at 2+ threads,
+  :class:`~integer_ros.sparse_maps.Pairs`).
   LiDAR voxels have only ~30 % of their 27 neighbours, so on CPU this does a third of the
   work and ~4x less memory traffic than the table path.
 
@@ -54,22 +55,23 @@ _MIN_PAIR_CHANNELS = 8
 class _PairMatmul(torch.autograd.Function):
     """``out[o] += feats[i] @ weight[tap]`` for every pair, plus an optional identity tap.
 
-    Two ways to sum the per-pair products into their output rows, chosen by torch's
-    intra-op threads (real KITTI scan, shipped widths, this 2-core CPU):
+    Two ways to sum the per-pair products into their output rows (``stacked``, chosen by
+    :func:`pair_matmul`; real KITTI scans, shipped widths, this 2-core CPU):
 
-    - one ``index_add_`` per tap: a serial scatter, the faster one at 1 thread (the
-      stacked way's CSR costs more to build than its product saves there);
+    - one ``index_add_`` per tap: a serial scatter. It stays at 1 thread, where the
+      stacked way's CSR costs more to build than its product saves, and where autograd
+      records: a training forward + backward of a pair took 660-686 ms this way and
+      689-707 ms stacked at 2 threads (the backward scatters tap by tap either way);
     - the products of all taps stacked, then one sparse CSR product
-      (:meth:`Pairs.output_sum`) that sums in parallel over the output rows: at 2
-      threads a forward with its maps built takes 142 ms instead of 158.
-
-    The backward scatters tap by tap (stacking measured no faster there).
+      (:meth:`Pairs.output_sum`) that sums in parallel over the output rows: inference
+      at 2 threads, where a forward with its maps built takes 140 ms instead of 150.
     """
 
     @staticmethod
     def forward(ctx, feats: torch.Tensor, weight: torch.Tensor,  # type: ignore[override]
-                pairs: Pairs, m_out: int, identity_tap: int | None) -> torch.Tensor:
-        if torch.get_num_threads() > 1:
+                pairs: Pairs, m_out: int, identity_tap: int | None,
+                stacked: bool) -> torch.Tensor:
+        if stacked:
             out = _stacked_pair_sum(feats, weight, pairs, m_out)
             if identity_tap is not None:  # every row reads itself: one plain matmul
                 out = torch.addmm(out, feats, weight[identity_tap])
@@ -87,20 +89,20 @@ class _PairMatmul(torch.autograd.Function):
     def backward(ctx, grad_out: torch.Tensor):  # type: ignore[override]
         feats, weight = ctx.saved_tensors
         need_feats, need_weight = ctx.needs_input_grad[:2]
-        grad_feats = grad_weight = None
-        pairs = ctx.pairs
-        if need_feats:
-            grad_feats = (grad_out @ weight[ctx.identity_tap].T if ctx.identity_tap is not None
-                          else torch.zeros_like(feats))
-            for tap, i, o in pairs:
-                grad_feats.index_add_(0, i, grad_out.index_select(0, o) @ weight[tap].T)
-        if need_weight:
-            grad_weight = torch.zeros_like(weight)
-            if ctx.identity_tap is not None:
+        grad_feats = torch.zeros_like(feats) if need_feats else None
+        grad_weight = torch.zeros_like(weight) if need_weight else None
+        if ctx.identity_tap is not None:
+            if need_feats:
+                grad_feats = grad_out @ weight[ctx.identity_tap].T
+            if need_weight:
                 grad_weight[ctx.identity_tap] = feats.T @ grad_out
-            for tap, i, o in pairs:
-                grad_weight[tap] = feats.index_select(0, i).T @ grad_out.index_select(0, o)
-        return grad_feats, grad_weight, None, None, None
+        for tap, i, o in ctx.pairs:
+            g = grad_out.index_select(0, o)  # (P, C_out): gathered once for both grads
+            if need_feats:
+                grad_feats.index_add_(0, i, g @ weight[tap].T)
+            if need_weight:
+                grad_weight[tap] = feats.index_select(0, i).T @ g
+        return grad_feats, grad_weight, None, None, None, None
 
 
 def _stacked_pair_sum(feats: torch.Tensor, weight: torch.Tensor, pairs: Pairs,
@@ -123,9 +125,12 @@ def pair_matmul(feats: torch.Tensor, weight: torch.Tensor, pairs: Pairs, m_out: 
     """Sparse conv over row pairs: ``(M_in, C_in)``, ``(K, C_in, C_out)`` -> ``(M_out, C_out)``.
 
     ``identity_tap`` names a tap where every output row reads its own input row (the
-    centre of a stride-1 kernel), done as one plain matmul.
+    centre of a stride-1 kernel), done as one plain matmul.  Without autograd and with
+    2+ threads the taps are summed by one CSR product (see :class:`_PairMatmul`).
     """
-    return _PairMatmul.apply(feats, weight, pairs, m_out, identity_tap)
+    stacked = torch.get_num_threads() > 1 and not (
+        torch.is_grad_enabled() and (feats.requires_grad or weight.requires_grad))
+    return _PairMatmul.apply(feats, weight, pairs, m_out, identity_tap, stacked)
 
 
 # --------------------------------------------------------------------------- gather-matmul

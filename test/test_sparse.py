@@ -56,7 +56,8 @@ def dense_tr_weight(w: torch.Tensor) -> torch.Tensor:
 
 @pytest.fixture(params=[1, 2], ids=["1thread", "2threads"])
 def torch_threads(request):
-    """Both ways of the pair conv's sum: per-tap index_add_ (1 thread), stacked CSR (2)."""
+    """Both ways of the pair conv's sum: per-tap index_add_ (1 thread, or autograd), and
+    the stacked CSR sum (2 threads, no autograd: the tests' no_grad passes)."""
     saved = torch.get_num_threads()
     torch.set_num_threads(request.param)
     yield request.param
@@ -89,6 +90,9 @@ def test_conv_matches_dense(kernel_size, stride, lo, algorithm, torch_threads):
         assert torch.equal(out.coords, torch.unique(coarse, dim=0)) and out.level == 1
         expected = read_dense(dense_out, out.coords, lo // 2)
     torch.testing.assert_close(out.feats, expected, atol=1e-5, rtol=1e-5)
+    with torch.no_grad():  # inference takes the stacked sum at 2 threads
+        again = conv(SparseTensor(feats.detach(), coords, cache=KernelCache(algorithm)))
+    torch.testing.assert_close(again.feats, expected.detach(), atol=1e-5, rtol=1e-5)
 
     # gradients: same loss on both sides
     probe = torch.randn_like(expected)
@@ -123,6 +127,9 @@ def test_transposed_conv_matches_dense(lo, independent, algorithm, torch_threads
     assert dense_out.shape[-1] == SIDE
     expected = read_dense(dense_out, fine, lo)
     torch.testing.assert_close(out.feats, expected, atol=1e-5, rtol=1e-5)
+    with torch.no_grad():  # inference takes the stacked sum at 2 threads
+        again = conv(SparseTensor(feats.detach(), coarse, level=1, cache=target.cache), target)
+    torch.testing.assert_close(again.feats, expected.detach(), atol=1e-5, rtol=1e-5)
 
     probe = torch.randn_like(expected)
     (out.feats * probe).sum().backward()

@@ -84,6 +84,17 @@ class FrameStore:
         return invert(self.poses[target]) @ self.poses[source]
 
 
+def crop_scan(points: np.ndarray, min_range: float, max_range: float) -> np.ndarray:
+    """What the frame store keeps of a raw scan before thinning: finite, range-cropped
+    float32 points, none capped (the adapt node's buffer keeps the same)."""
+    return prepare_points(points, min_range, max_range, max_points=len(points) or 1)
+
+
+def thin_cropped(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """One point per ``voxel_size`` voxel of a cropped scan (0: all of them)."""
+    return voxel_downsample(points, voxel_size)[0] if voxel_size > 0 else points
+
+
 def _store_key(source: Path, cfg: FramesConfig, min_range: float, max_range: float) -> str:
     stat = [(p.name, p.stat().st_size) for p in sorted(source.rglob("*")) if p.is_file()]
     blob = json.dumps([STORE_VERSION, str(source.resolve()), stat, cfg.store_voxel_size,
@@ -172,9 +183,7 @@ def build_store(source: str | Path, cfg: FramesConfig, min_range: float, max_ran
         frames = tqdm(frames, desc=f"caching {path.name}", unit="scan", leave=False)
     with open(tmp / "points.f32", "wb") as f:
         for points, pose in frames:
-            pts = prepare_points(points, min_range, max_range, max_points=len(points) or 1)
-            if cfg.store_voxel_size > 0:
-                pts, _ = voxel_downsample(pts, cfg.store_voxel_size)
+            pts = thin_cropped(crop_scan(points, min_range, max_range), cfg.store_voxel_size)
             f.write(np.ascontiguousarray(pts, dtype=np.float32).tobytes())
             offsets.append(offsets[-1] + len(pts))
             poses.append(np.eye(4) if pose is None else pose)
