@@ -10,7 +10,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
-    package_data={PACKAGE: ["weights/*.pt", "weights/*.json", "data/*.xml"]},
+    package_data={PACKAGE: ["weights/*.pt", "weights/*.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -27,7 +27,7 @@ setup(
     extras_require={"test": ["pytest"]},  # colcon picks pytest from here
     entry_points={
         "console_scripts": [
-            "integer-ros = integer_ros.cli:main",
+            "integer-ros = integer_ros.cli.main:main",
             "register = integer_ros.ros.register_node:main",
             "adapt = integer_ros.ros.adapt_node:main",
             "play = integer_ros.ros.player:main",

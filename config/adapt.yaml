@@ -1,5 +1,5 @@
 # Parameters of the adapt node (ros2 run integer_ros adapt --ros-args --params-file THIS).
-# The schema is AdaptNodeConfig in integer_ros/adapt.py; its training sections are the
+# The schema is AdaptNodeConfig in integer_ros/train/adapt/core.py; its training sections are the
 # offline trainer's (integer_ros/train/config.py), with the same meaning and defaults.
 # Unknown keys are an error. Nested keys are the ROS parameter names: adapt.out_dir, ...
 # model.checkpoint: the weights to start from ('default': the bundled ones; a path;

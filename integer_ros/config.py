@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
-from .errors import ConfigError
+from integer_ros.errors import ConfigError
 
 T = TypeVar("T")
 
@@ -102,7 +102,7 @@ class RansacConfig:
 
 @dataclass
 class RegistrationConfig:
-    """What the :class:`~integer_ros.registrator.Registrator` does and when it converged."""
+    """What the :class:`~integer_ros.registration.registrator.Registrator` does and when it converged."""
 
     method: str = "learned"  # "learned" | "fpfh" | "fpfh-ransac"
     min_inliers: int = 50  # not given: below this a result is flagged not converged

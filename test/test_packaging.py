@@ -52,7 +52,7 @@ def test_colcon_build_layout_for_ros2_run(tmp_path):
         [_colcon(), "test", "--base-paths", str(tmp_path / "src"),
          "--build-base", str(tmp_path / "build"), "--install-base", str(tmp_path / "install"),
          "--return-code-on-test-failure", "--pytest-args", "-q", "-p", "no:cacheprovider",
-         "test/test_evaluation.py", "-k", "parse_edges"],
+         "test/evaluation/test_evaluation.py", "-k", "parse_edges"],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     report = (tmp_path / "build" / "integer_ros" / "pytest.xml").read_text()
@@ -101,7 +101,7 @@ def test_core_imports_without_rclpy():
 
 
 def test_cli_help_is_fast_and_needs_no_torch():
-    code = ("import sys; from integer_ros.cli import build_parser; build_parser(); "
+    code = ("import sys; from integer_ros.cli.main import build_parser; build_parser(); "
             "print('torch' in sys.modules, 'open3d' in sys.modules, 'rclpy' in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, timeout=60)

@@ -6,7 +6,7 @@ import torch
 
 from integer_ros.config import RegistratorConfig, load_config
 from integer_ros.geometry import transform_errors
-from integer_ros.registrator import Registrator
+from integer_ros.registration.registrator import Registrator
 
 torch.set_num_threads(1)
 RTE_OK_M, RRE_OK_DEG = 0.5, 2.0
@@ -77,9 +77,9 @@ def _cfg(*overrides):
 
 @pytest.fixture(scope="module")
 def registrators(tmp_path_factory):
-    from integer_ros.checkpoint import save_checkpoint
+    from integer_ros.model.checkpoint import save_checkpoint
     from integer_ros.config import ModelConfig
-    from integer_ros.model import ResUNet
+    from integer_ros.model.backbone import ResUNet
 
     torch.manual_seed(0)
     mcfg = ModelConfig(channels=(8, 8, 16, 16), tr_channels=(8, 8, 8, 16))

@@ -1,6 +1,6 @@
 """`bench --sections alternatives`: the learned path against classical registration.
 
-Methods (all through :class:`~integer_ros.registrator.Registrator`, so each one is what
+Methods (all through :class:`~integer_ros.registration.registrator.Registrator`, so each one is what
 ``integer-ros evaluate --compare`` scores):
 
   fpfh+ransac     Open3D FPFH + feature RANSAC (100k iterations, the reference baseline)
@@ -9,8 +9,8 @@ Methods (all through :class:`~integer_ros.registrator.Registrator`, so each one 
 
 Pairs 5-10 m apart: real KITTI frames ``REAL_GAP`` apart (~0.75 m per frame, no ground
 truth, so no success column), or simulated pairs picked by
-:func:`~integer_ros.evaluation.make_pairs` in the [5, 10) m bin, scored with
-:func:`~integer_ros.evaluation.score_pair` (RTE < 2 m, RRE < 5 deg).  Time per pair is
+:func:`~integer_ros.evaluation.metrics.make_pairs` in the [5, 10) m bin, scored with
+:func:`~integer_ros.evaluation.metrics.score_pair` (RTE < 2 m, RRE < 5 deg).  Time per pair is
 ``register(source, target)`` from raw scans (both scans described); ``x learned`` is the
 ratio of a method's median time to the learned path's on the same device (Open3D's RANSAC
 runs on the CPU only: in the cuda column its CPU time is set against the learned path's
@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from .common import (bench_registrator, consecutive, devices, frame_count, load_scans, resize,
+from integer_ros.bench.common import (bench_registrator, consecutive, devices, frame_count, load_scans, resize,
                      resolve_source, sim_config, stats_ms, synchronize)
 
 METHODS = ("fpfh-ransac", "fpfh", "learned")  # rows named as evaluate --compare names them
@@ -39,8 +39,8 @@ def pick_pairs(source: str, count: int, points: int):
         n = max(1, min(count, available - REAL_GAP))
         picks = [(*consecutive(k, REAL_GAP, available), None) for k in range(n)]
     else:
-        from ..evaluation import make_pairs
-        from ..sim import build_trajectory
+        from integer_ros.evaluation.metrics import make_pairs
+        from integer_ros.sim import build_trajectory
 
         poses = build_trajectory(sim_config()).poses  # the drive load_scans simulates
         found = make_pairs(poses, (5.0, 10.0), stride=SIM_STRIDE)[:max(1, count)]
@@ -53,7 +53,7 @@ def pick_pairs(source: str, count: int, points: int):
 
 def bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
     """Time per pair (every pair ``repeats`` times) and success where the truth is known."""
-    from ..evaluation import score_pair
+    from integer_ros.evaluation.metrics import score_pair
 
     reg, weights = bench_registrator(device, method)
     times, scored = [], []
@@ -78,7 +78,7 @@ def bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
 
 
 def run(args) -> dict:
-    from ..evaluate_cli import ROW_NAMES
+    from integer_ros.cli.evaluate import ROW_NAMES
 
     clouds, picks, scans = pick_pairs(args.scan_source, getattr(args, "pairs", 3), args.points)
     devs = devices()

@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import IntegerRosError
+from integer_ros.errors import IntegerRosError
 
 SCAN_SOURCES = ("auto", "real", "sim")
 RANDOM_WEIGHTS = "random (no shipped file)"
@@ -100,7 +100,7 @@ def repo_file(*parts: str) -> Path | None:
 
 def default_real_dir() -> Path:
     """``../shared/data/kitti_real_11`` next to the checkout (absent on most machines)."""
-    from ..sim.cli import default_real_dir as real
+    from integer_ros.cli.sim import default_real_dir as real
 
     return real()
 
@@ -134,7 +134,7 @@ def frame_count(source: str, real_dir: Path | None = None) -> int | None:
     kind, real_dir = resolve_source(source, real_dir)
     if kind == "sim":
         return None
-    from ..kitti import list_scans
+    from integer_ros.io.kitti import list_scans
 
     return len(list_scans(real_dir / "velodyne"))
 
@@ -156,14 +156,14 @@ def load_scans(source: str, frames: list[int], real_dir: Path | None = None) -> 
     """
     kind, real_dir = resolve_source(source, real_dir)
     if kind == "real":
-        from ..kitti import list_scans, read_scan
+        from integer_ros.io.kitti import list_scans, read_scan
 
         paths = list_scans(real_dir / "velodyne")
         picked = [paths[f % len(paths)] for f in frames]
         clouds = [read_scan(p).points for p in picked]
         return Scans(clouds, [int(p.stem) for p in picked], None,
                      f"real KITTI HDL-64E ({real_dir.name})")
-    from ..sim import iter_scans
+    from integer_ros.sim import iter_scans
 
     cfg = sim_config(max(frames) + 1)
     got = {i: (T, pts[:, :3].copy()) for i, T, pts in iter_scans(cfg, sorted(set(frames)))}
@@ -173,7 +173,7 @@ def load_scans(source: str, frames: list[int], real_dir: Path | None = None) -> 
 
 def sim_config(frames: int = SIM_FRAMES):
     """The simulated drive of the bench: HDL-64E, procedural town, ~1 m per frame."""
-    from ..sim import load_sim_config
+    from integer_ros.sim import load_sim_config
 
     return load_sim_config(None, ["trajectory.source=procedural", "sensor.preset=hdl64",
                                   f"trajectory.frames={max(frames, SIM_FRAMES)}", "seed=0"])
@@ -198,7 +198,7 @@ def resize(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
 
 def train_model_config():
     """The ``model`` section of ``config/train_kitti.yaml`` (the defaults if not shipped)."""
-    from ..train.config import load_train_config
+    from integer_ros.train.config import load_train_config
 
     return load_train_config(repo_file("config", "train_kitti.yaml")).model
 
@@ -212,13 +212,13 @@ def bench_model(device="cpu", seed: int = 0):
     """
     import torch
 
-    from ..checkpoint import default_checkpoint_path, model_from_checkpoint
+    from integer_ros.model.checkpoint import default_checkpoint_path, model_from_checkpoint
 
     path = default_checkpoint_path()
     if path.is_file():
         model, meta = model_from_checkpoint(path, torch.device(device))
         return model, meta["model_cfg"], str(path)
-    from ..train.optim import build_model
+    from integer_ros.train.optim import build_model
 
     cfg = train_model_config()
     return build_model(cfg, seed, torch.device(device)).eval(), cfg, RANDOM_WEIGHTS
@@ -226,7 +226,7 @@ def bench_model(device="cpu", seed: int = 0):
 
 def save_bench_weights(folder: Path, device="cpu") -> tuple[Path, str]:
     """A checkpoint file of :func:`bench_model` (the shipped file itself when present)."""
-    from ..checkpoint import default_checkpoint_path, save_checkpoint
+    from integer_ros.model.checkpoint import default_checkpoint_path, save_checkpoint
 
     model, cfg, weights = bench_model(device)
     if weights != RANDOM_WEIGHTS:
@@ -235,13 +235,13 @@ def save_bench_weights(folder: Path, device="cpu") -> tuple[Path, str]:
 
 
 def bench_registrator(device="cpu", method: str = "learned", overrides: list[str] = ()):
-    """A :class:`~integer_ros.registrator.Registrator` with the bench network.
+    """A :class:`~integer_ros.registration.registrator.Registrator` with the bench network.
 
     Returns:
         ``(registrator, weights)``; ``weights`` is ``""`` for the classical methods.
     """
-    from ..config import RegistratorConfig, load_config
-    from ..registrator import Registrator
+    from integer_ros.config import RegistratorConfig, load_config
+    from integer_ros.registration.registrator import Registrator
 
     cfg = load_config(RegistratorConfig, overrides=[
         f"registration.method={method}", "model.checkpoint=none", *overrides])

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import IntegerRosError
+from integer_ros.errors import IntegerRosError
 
 CONFIGS = {"smoke": "train_smoke.yaml", "kitti": "train_kitti.yaml"}
 SIM_FRAMES = 12
@@ -48,7 +48,7 @@ def _source(work: Path) -> Path:
     real = _ROOT.parent / "shared" / "data" / "kitti_real_11"
     if (real / "velodyne").is_dir():
         return real
-    from ..sim import load_sim_config, simulate_sequence
+    from integer_ros.sim import load_sim_config, simulate_sequence
 
     out = work / "sim"
     if not (out / "velodyne").is_dir():
@@ -95,8 +95,8 @@ def _run(name: str, procs: int, steps: int, device: str, threads: int, source: P
 
 
 def _rows(out: Path, name: str, procs: int, threads: int, device: str, wall: float) -> list[dict]:
-    from ..train.config import load_train_config
-    from ..train.logs import read_log
+    from integer_ros.train.config import load_train_config
+    from integer_ros.train.logs import read_log
 
     cfg = load_train_config(out / "config.yaml")
     rows = read_log(out / "log.csv")

@@ -1,7 +1,7 @@
 """`bench --sections memory`: peak resident memory of the register and the adapt node.
 
 Each node runs as a child process (the register node through
-:class:`~integer_ros.ros.harness.NodeProcess`, the adapt node as ``python -m integer_ros
+:class:`~integer_ros.ros.tools.harness.NodeProcess`, the adapt node as ``python -m integer_ros
 adapt``) with its shipped parameters (``config/register.yaml``, ``config/adapt.yaml``),
 reliable QoS and the bench network (:func:`~.common.save_bench_weights`).  Over loopback
 DDS this process publishes ``--scans`` scans to it:
@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .common import BenchError
+from integer_ros.bench.common import BenchError
 
 TARGETS_MB = {"register": 1500.0, "adapt": 6000.0}
 DEFAULT_SCANS = 4  # fed to each node (at least 2: one pair); seconds on small scans
@@ -45,7 +45,7 @@ def proc_status_mb(pid: int) -> dict[str, float]:
 
 
 def _environment() -> dict[str, str]:
-    from ..ros.harness import ros_environment
+    from integer_ros.ros.tools.harness import ros_environment
 
     env = ros_environment()
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # whatever the shell says: loopback
@@ -59,7 +59,7 @@ def _unique(node: str) -> str:
 
 def _adapt_process(params_file: Path, log_path: Path, env: dict, name: str):
     """The adapt node as a child, with NodeProcess's log, ``alive`` and SIGINT ``stop``."""
-    from ..ros.harness import NodeProcess
+    from integer_ros.ros.tools.harness import NodeProcess
 
     return NodeProcess(params_file, log_path, ["-r", f"points:={TOPIC}", "-r",
                                                f"__node:={name}"], env, verb="adapt")
@@ -69,7 +69,7 @@ def _params_file(path: Path, cfg) -> Path:
     """The parameters for any node name (``/**``): the bench renames its nodes."""
     import yaml
 
-    from ..config import to_dict
+    from integer_ros.config import to_dict
 
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": to_dict(cfg)}},
                                    sort_keys=False))
@@ -87,19 +87,19 @@ def _publisher(graph):
 
 
 def _message(points, k: int):
-    from ..cloud import Cloud
-    from ..ros.msgs import cloud_to_msg
+    from integer_ros.io.cloud import Cloud
+    from integer_ros.ros.msgs import cloud_to_msg
 
     return cloud_to_msg(Cloud(points, frame_id="velodyne"), stamp_ns=STAMP0_NS + k * 10**8)
 
 
 def run_register(graph, env, clouds, tmp: Path, overrides: list[str]) -> dict:
     """Peak RSS of the register node after registering ``clouds`` in lock-step."""
-    from ..config import RegisterNodeConfig, load_config
-    from ..ros.harness import (ANSWER_TIMEOUT_S, READY_TIMEOUT_S, NodeProcess, Recorder,
+    from integer_ros.config import RegisterNodeConfig, load_config
+    from integer_ros.ros.tools.harness import (ANSWER_TIMEOUT_S, READY_TIMEOUT_S, NodeProcess, Recorder,
                                wait_until)
-    from ..ros.live_eval import node_config
-    from .common import repo_file
+    from integer_ros.ros.tools.live_eval import node_config
+    from integer_ros.bench.common import repo_file
 
     cfg = node_config(load_config(RegisterNodeConfig, repo_file("config", "register.yaml"),
                                   overrides, node_name="register"))
@@ -128,9 +128,9 @@ def run_register(graph, env, clouds, tmp: Path, overrides: list[str]) -> dict:
 
 def run_adapt(graph, env, clouds, tmp: Path, overrides: list[str], steps: int) -> dict:
     """Peak RSS of the adapt node after ``steps`` training steps on ``clouds``."""
-    from ..adapt import load_adapt_config
-    from ..ros.harness import READY_TIMEOUT_S, Recorder, wait_until
-    from .common import repo_file
+    from integer_ros.train.adapt.core import load_adapt_config
+    from integer_ros.ros.tools.harness import READY_TIMEOUT_S, Recorder, wait_until
+    from integer_ros.bench.common import repo_file
 
     cfg = load_adapt_config(repo_file("config", "adapt.yaml"), [
         f"adapt.out_dir={tmp / 'adapt_out'}", f"adapt.min_scans={max(2, len(clouds))}",
@@ -166,8 +166,8 @@ def run(args) -> dict:
         importlib.import_module("rclpy")
     except ImportError as err:
         return {"skipped": f"rclpy is not importable ({err})", "rows": []}
-    from ..ros.harness import RosGraph
-    from .common import load_scans, resize, save_bench_weights
+    from integer_ros.ros.tools.harness import RosGraph
+    from integer_ros.bench.common import load_scans, resize, save_bench_weights
 
     n, steps = max(2, args.scans or DEFAULT_SCANS), max(1, getattr(args, "adapt_steps", 1))
     scans = load_scans(args.scan_source, list(range(n)))

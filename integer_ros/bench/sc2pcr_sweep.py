@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import devices, parse_sizes, time_runs
+from integer_ros.bench.common import devices, parse_sizes, time_runs
 
 SIZES = (500, 1000, 2000, 4000, 8000)
 TARGETS_MS = {2000: 30.0, 8000: 150.0}
@@ -23,7 +23,7 @@ SEED = 7
 
 def make_correspondences(n: int, seed: int = SEED, inlier_ratio: float = INLIER_RATIO):
     """``(src (n, 3), tgt (n, 3)) float32`` and ``T_target_source`` (yaw <= 30 deg, t <= 5 m)."""
-    from ..geometry import make_transform, transform_points, yaw_rotation
+    from integer_ros.geometry import make_transform, transform_points, yaw_rotation
 
     rng = np.random.default_rng([seed, n])
     lo, hi = np.array([-40.0, -40.0, -2.0]), np.array([40.0, 40.0, 4.0])
@@ -40,10 +40,10 @@ def bench_size(n: int, repeats: int, device: str, warmup: int = 1) -> dict:
     """Statistics of ``sc2pcr`` on ``n`` correspondences, and whether it found the pose."""
     import torch
 
-    from ..config import SC2PCRConfig
-    from ..evaluation import MAX_RRE_DEG, MAX_RTE_M
-    from ..geometry import transform_errors
-    from ..sc2pcr import sc2pcr
+    from integer_ros.config import SC2PCRConfig
+    from integer_ros.evaluation.metrics import MAX_RRE_DEG, MAX_RTE_M
+    from integer_ros.geometry import transform_errors
+    from integer_ros.registration.sc2pcr.estimator import sc2pcr
 
     src, tgt, T = make_correspondences(n)
     a, b = torch.as_tensor(src, device=device), torch.as_tensor(tgt, device=device)

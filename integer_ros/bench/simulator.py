@@ -10,8 +10,8 @@ PRESETS = ("hdl64", "hdl32", "vlp16")
 
 
 def run(args) -> dict:
-    from ..sim import load_sim_config
-    from ..sim.bench import bench_scan
+    from integer_ros.sim import load_sim_config
+    from integer_ros.sim.bench import bench_scan
 
     rows = []
     for preset in PRESETS:

@@ -2,14 +2,14 @@
 
 Stages, on KITTI-size scans (real when present, see :func:`~.common.load_scans`):
 
-  decode       PointCloud2 bytes -> Cloud (integer_ros.pointcloud2), per scan, numpy only
-  preprocess   range crop and point cap (integer_ros.preprocess), per scan
+  decode       PointCloud2 bytes -> Cloud (integer_ros.io.pointcloud2), per scan, numpy only
+  preprocess   range crop and point cap (integer_ros.registration.preprocess), per scan
   voxelise     one batched level-0 sparse tensor (sparse_tensor.from_points), per scan
-  kernel maps  neighbour tables and row pairs (integer_ros.sparse_maps), per scan: the
+  kernel maps  neighbour tables and row pairs (integer_ros.model.sparse.maps), per scan: the
                first forward of a fresh tensor builds them, so this is that forward minus
                a second one on the same tensor (maps cached); its median is the median of
                those differences
-  backbone     the ResUNet forward with the maps cached (integer_ros.model), per scan
+  backbone     the ResUNet forward with the maps cached (integer_ros.model.backbone), per scan
   matching     one-way NN between ``matching.num_samples`` sampled features, per pair
   sc2pcr       SC2-PCR on those correspondences, per pair
   total        Registrator.register(source, target), raw scans in, per pair
@@ -24,7 +24,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .common import (bench_model, bench_registrator, consecutive, devices, frame_count,
+from integer_ros.bench.common import (bench_model, bench_registrator, consecutive, devices, frame_count,
                      load_scans, resize, stats_ms)
 
 STAGES = ("decode", "preprocess", "voxelise", "kernel maps", "backbone", "matching",
@@ -34,8 +34,8 @@ PER = {"matching": "pair", "sc2pcr": "pair", "total": "pair"}
 
 def _message(points: np.ndarray):
     """A PointCloud2-like object of a scan, as a driver sends it (x y z intensity)."""
-    from ..cloud import Cloud
-    from ..pointcloud2 import encode_fields
+    from integer_ros.io.cloud import Cloud
+    from integer_ros.io.pointcloud2 import encode_fields
 
     fields, step, data = encode_fields(Cloud(points))
     return SimpleNamespace(header=SimpleNamespace(frame_id="velodyne", stamp=SimpleNamespace(
@@ -47,9 +47,9 @@ def _scan_stages(model, points, reg, device, sync) -> tuple[dict, object, np.nda
     """Seconds of the per-scan stages of one scan; its features and keypoints."""
     import torch
 
-    from ..pointcloud2 import cloud_from_msg
-    from ..preprocess import prepare_points
-    from ..sparse_tensor import from_points
+    from integer_ros.io.pointcloud2 import cloud_from_msg
+    from integer_ros.registration.preprocess import prepare_points
+    from integer_ros.model.sparse.tensor import from_points
 
     d = reg.cfg.data
     msg = _message(points)
@@ -81,8 +81,8 @@ def _pair_stages(reg, src, tgt, device, sync) -> dict:
     """Seconds of matching and SC2-PCR on a described pair ``(feats, keypoints)``."""
     import torch
 
-    from ..matching import match_features, sample_indices
-    from ..sc2pcr import sc2pcr
+    from integer_ros.registration.matching import match_features, sample_indices
+    from integer_ros.registration.sc2pcr.estimator import sc2pcr
 
     c = reg.cfg
     (fs, ks), (ft, kt) = src, tgt
@@ -105,7 +105,7 @@ def _pair_stages(reg, src, tgt, device, sync) -> dict:
 def bench_device(device: str, repeats: int, points: int, source: str, warmup: int = 1
                  ) -> dict:
     """Per-stage statistics on ``device``: ``{stage: stats_ms}``, plus the setup used."""
-    from .common import synchronize
+    from integer_ros.bench.common import synchronize
 
     model, mcfg, weights = bench_model(device)
     reg, _ = bench_registrator(device)

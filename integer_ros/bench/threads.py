@@ -13,7 +13,7 @@ from __future__ import annotations
 import threading
 import time
 
-from .common import (bench_registrator, consecutive, frame_count, load_scans, resize,
+from integer_ros.bench.common import (bench_registrator, consecutive, frame_count, load_scans, resize,
                      stats_ms)
 
 CALLERS = ("main", "worker")

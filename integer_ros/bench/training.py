@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import (bench_model, consecutive, devices, frame_count, load_scans, repo_file,
+from integer_ros.bench.common import (bench_model, consecutive, devices, frame_count, load_scans, repo_file,
                      resize, stats_ms)
 
 PAPER_FGCM_S = 0.75  # METHOD.md: one FGCM pass on a GPU
@@ -24,8 +24,8 @@ MAX_PAIRS = 8  # distinct pairs; later steps reuse them
 
 
 def _pairs(cfg, source: str, points: int, gap: int, count: int):
-    from ..adapt import thin_scan
-    from ..train.data import ScanPair
+    from integer_ros.train.adapt.core import thin_scan
+    from integer_ros.train.data import ScanPair
 
     available = frame_count(source)
     picks = [consecutive(k, gap, available) for k in range(max(1, min(count, MAX_PAIRS)))]
@@ -41,8 +41,8 @@ def bench_device(device: str, repeats: int, points: int, source: str, gap: int) 
     """Statistics of ``repeats`` teacher-student steps on ``device``."""
     import torch
 
-    from ..train.config import load_train_config
-    from ..train.step import TeacherStudentStep
+    from integer_ros.train.config import load_train_config
+    from integer_ros.train.step import TeacherStudentStep
 
     cfg = load_train_config(repo_file("config", "train_kitti.yaml"))
     model, mcfg, weights = bench_model(device, seed=cfg.seed)

@@ -1,7 +1,7 @@
 """The ``adapt`` node: unsupervised online adaptation to the LiDAR on a PointCloud2 topic.
 
 Thin by design: the subscription only queues each message; an intake thread decodes and
-thins the scans, in arrival order, into the buffer of :class:`~integer_ros.adapt.Adapter`
+thins the scans, in arrival order, into the buffer of :class:`~integer_ros.train.adapt.core.Adapter`
 (pure, no rclpy); one worker thread (the main thread under ``main()``) trains with the
 offline trainer's teacher-student step, closes an interval every
 ``adapt.checkpoint_every`` steps (guard, atomic checkpoint, keep the last K) and
@@ -24,15 +24,15 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ..adapt import AdaptNodeConfig
-from ..errors import CloudFormatError
-from .msgs import cloud_from_msg, diagnostic_array, diagnostic_status, stamp_to_ns
-from .spin import LoopNode, run_node
-from ..heap import trim_heap
-from .stats import period_alarms
-from .params import declare_config
-from .pairing import DropOldestQueue
-from .register_node import WEIGHTS_QOS, input_qos
+from integer_ros.train.adapt.core import AdaptNodeConfig
+from integer_ros.errors import CloudFormatError
+from integer_ros.ros.msgs import cloud_from_msg, diagnostic_array, diagnostic_status, stamp_to_ns
+from integer_ros.ros.spin import LoopNode, run_node
+from integer_ros.ros.heap import trim_heap
+from integer_ros.ros.stats import period_alarms
+from integer_ros.ros.params import declare_config
+from integer_ros.ros.pairing import DropOldestQueue
+from integer_ros.ros.register_node import WEIGHTS_QOS, input_qos
 
 NODE_NAME = "adapt"
 LOG_THROTTLE_S = 5.0
@@ -49,8 +49,8 @@ class AdaptNode(LoopNode, Node):
         super().__init__(NODE_NAME, **kwargs)
         # ConfigError: main() prints it and exits 2; nothing here is writable at run time
         self.cfg: AdaptNodeConfig = declare_config(self, AdaptNodeConfig, writable=())
-        from ..adapt import Adapter, apply_torch_settings  # torch: after the parameters
-        from ..config import resolve_device
+        from integer_ros.train.adapt.core import Adapter, apply_torch_settings  # torch: after the parameters
+        from integer_ros.config import resolve_device
 
         device = resolve_device(self.cfg.model.device)
         apply_torch_settings(self.cfg, device)
@@ -155,7 +155,7 @@ class AdaptNode(LoopNode, Node):
             stats = self._guarded("a training step", a.train_step)
             if stats is not None and (a.interval_due() or a.done()):
                 self._guarded("the checkpoint", self._close_interval)
-            trim_heap()  # a step takes seconds; the trim ~1 ms (integer_ros/heap.py)
+            trim_heap()  # a step takes seconds; the trim ~1 ms (integer_ros/ros/heap.py)
             self._busy = False
 
     def _guarded(self, what: str, fn):

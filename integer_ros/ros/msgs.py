@@ -1,7 +1,7 @@
 """Conversions at the edge: rclpy messages <-> the core's numpy types.
 
-- ``PointCloud2`` <-> :class:`~integer_ros.cloud.Cloud` (the layout logic lives in the
-  ROS-free :mod:`integer_ros.pointcloud2`; this module only builds rclpy messages);
+- ``PointCloud2`` <-> :class:`~integer_ros.io.cloud.Cloud` (the layout logic lives in the
+  ROS-free :mod:`integer_ros.io.pointcloud2`; this module only builds rclpy messages);
 - 4x4 ``T`` <-> ``Pose``; ``PoseWithCovarianceStamped``, ``Odometry``, ``PoseStamped``;
 - stamps: integer nanoseconds <-> ``builtin_interfaces/Time``.
 """
@@ -15,9 +15,9 @@ from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2, PointField
 
-from ..cloud import Cloud
-from ..geometry import make_transform, matrix_from_quaternion, quaternion_from_matrix
-from ..pointcloud2 import cloud_from_msg, encode_fields
+from integer_ros.io.cloud import Cloud
+from integer_ros.geometry import make_transform, matrix_from_quaternion, quaternion_from_matrix
+from integer_ros.io.pointcloud2 import cloud_from_msg, encode_fields
 
 NS = 1_000_000_000
 

@@ -25,7 +25,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from .. import config as C
+from integer_ros import config as C
 
 # Parameters rclpy or rcl own; never part of the schema.
 ROS_OWNED = ("use_sim_time", "start_type_description_service")

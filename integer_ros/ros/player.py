@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from ..errors import BagError, IntegerRosError
+from integer_ros.errors import BagError, IntegerRosError
 
 ACK_TIMEOUT_S = 5.0  # at the end of a play: wait this long for reliable readers' acks
 

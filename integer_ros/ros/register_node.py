@@ -3,7 +3,7 @@
 Thin by design: callbacks only decode messages and hand them to a bounded queue; one
 worker thread describes each scan once (:meth:`Registrator.describe`), registers it and
 publishes. The policies (queue, pairing, keyframes, odometry, covariance) are the pure
-classes of :mod:`integer_ros.ros.pairing` and :mod:`integer_ros.odometry`.
+classes of :mod:`integer_ros.ros.pairing` and :mod:`integer_ros.registration.odometry`.
 Topics, parameters, frames, QoS and services: docs/ROS_INTERFACE.md.
 """
 
@@ -27,22 +27,22 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ..cloud import Cloud
-from ..config import RegisterNodeSection
-from ..errors import CloudFormatError
-from ..odometry import KeyframePolicy, OdometryTracker, TrackStep, covariance_from_inliers
-from .msgs import (cloud_from_msg, diagnostic_array, diagnostic_status, ns_to_stamp,
+from integer_ros.io.cloud import Cloud
+from integer_ros.config import RegisterNodeSection
+from integer_ros.errors import CloudFormatError
+from integer_ros.registration.odometry import KeyframePolicy, OdometryTracker, TrackStep, covariance_from_inliers
+from integer_ros.ros.msgs import (cloud_from_msg, diagnostic_array, diagnostic_status, ns_to_stamp,
                    odometry_msg, pose_stamped_msg, relative_pose_msg, stamp_to_ns)
-from .pairing import DropOldestQueue, StampPairer
-from .spin import LoopNode, run_node
-from .params import current_value, declare_config
-from ..heap import trim_heap
-from .stats import RollingStats, period_alarms
+from integer_ros.ros.pairing import DropOldestQueue, StampPairer
+from integer_ros.ros.spin import LoopNode, run_node
+from integer_ros.ros.params import current_value, declare_config
+from integer_ros.ros.heap import trim_heap
+from integer_ros.ros.stats import RollingStats, period_alarms
 
 NODE_NAME = "register"
 MIN_SAMPLES = 3  # fewer sampled keypoints than this cannot be registered
 LOG_THROTTLE_S = 5.0
-TRIM_EVERY = 10  # scans between heap trims (integer_ros/heap.py): ~1 ms each
+TRIM_EVERY = 10  # scans between heap trims (integer_ros/ros/heap.py): ~1 ms each
 STAGES = ("decode", "queue_wait", "describe", "register", "node_total", "stamp_age_receive",
           "stamp_age_publish")
 
@@ -83,7 +83,7 @@ class RegisterNode(LoopNode, Node):
         main thread, where torch's kernels run at full speed: ros/spin.py)."""
         super().__init__(NODE_NAME, **kwargs)
         self.cfg = declare_config(self)  # ConfigError: main() prints it and exits 2
-        from ..registrator import Registrator  # torch/open3d: after the parameters passed
+        from integer_ros.registration.registrator import Registrator  # torch/open3d: after the parameters passed
 
         n = self.cfg.node
         self.registrator = Registrator(self.cfg)
@@ -363,7 +363,7 @@ class RegisterNode(LoopNode, Node):
                        "uses no weights; nothing reloaded")
         else:
             try:
-                from ..checkpoint import resolve_checkpoint
+                from integer_ros.model.checkpoint import resolve_checkpoint
 
                 path = resolve_checkpoint(checkpoint)
                 if path is None:

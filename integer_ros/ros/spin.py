@@ -21,7 +21,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from ..errors import IntegerRosError
+from integer_ros.errors import IntegerRosError
 
 
 class LoopNode:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from importlib import import_module
 
-from .config import (SceneConfig, SensorConfig, SimConfig, SplitConfig, TrajectoryConfig,
+from integer_ros.sim.config import (SceneConfig, SensorConfig, SimConfig, SplitConfig, TrajectoryConfig,
                      load_sim_config)
 
 _LAZY = {

@@ -6,11 +6,11 @@ import time
 
 import numpy as np
 
-from .config import SimConfig
-from .lidar import simulate_scan
-from .scene import build_scene
-from .sensors import resolve_sensor
-from .trajectory import build_trajectory
+from integer_ros.sim.config import SimConfig
+from integer_ros.sim.lidar import simulate_scan
+from integer_ros.sim.scene import build_scene
+from integer_ros.sim.sensors import resolve_sensor
+from integer_ros.sim.trajectory import build_trajectory
 
 
 def bench_scan(cfg: SimConfig, scans: int = 10, warmup: int = 1) -> dict:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import SimulationError
+from integer_ros.errors import SimulationError
 
 
 @dataclass

@@ -14,8 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..config import load_config
-from ..errors import ConfigError
+from integer_ros.config import load_config
+from integer_ros.errors import ConfigError
 
 SENSOR_PRESETS = ("hdl64", "hdl32", "vlp16", "custom")
 TRAJECTORY_SOURCES = ("kitti", "procedural")

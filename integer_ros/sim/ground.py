@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .centerline import Centerline, RoadNetwork
-from .meshes import MATERIAL_ID, MeshBuilder
+from integer_ros.sim.centerline import Centerline, RoadNetwork
+from integer_ros.sim.meshes import MATERIAL_ID, MeshBuilder
 
 
 @dataclass

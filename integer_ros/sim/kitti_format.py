@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import SimulationError
-from ..geometry import invert
+from integer_ros.errors import SimulationError
+from integer_ros.geometry import invert
 
 # KITTI odometry sequence 00 calibration: the camera matrices and Tr (velodyne -> cam0).
 KITTI_P = {

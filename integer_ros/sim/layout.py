@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .centerline import Centerline
-from .config import SceneConfig
-from .ground import GroundModel
-from .meshes import MeshBuilder
-from .objects import CAR_SIZES, Site, building, bush, car, fence, pole, tree
+from integer_ros.sim.centerline import Centerline
+from integer_ros.sim.config import SceneConfig
+from integer_ros.sim.ground import GroundModel
+from integer_ros.sim.meshes import MeshBuilder
+from integer_ros.sim.objects import CAR_SIZES, Site, building, bush, car, fence, pole, tree
 
 
 class Layout:

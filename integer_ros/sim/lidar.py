@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .meshes import EXTRA_NOISE, POROSITY
-from .scene import RayHits, Scene
-from .sensors import SensorModel, ego_blocked, ray_directions, ring_index
+from integer_ros.sim.meshes import EXTRA_NOISE, POROSITY
+from integer_ros.sim.scene import RayHits, Scene
+from integer_ros.sim.sensors import SensorModel, ego_blocked, ray_directions, ring_index
 
 _WHITE = 0.9  # reflectivity of the target that ``detection_range`` refers to
 

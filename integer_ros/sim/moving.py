@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .centerline import Centerline
-from .config import SceneConfig
-from .meshes import MeshBuilder
-from .objects import CAR_SIZES, car
-from .scene import Scene
+from integer_ros.sim.centerline import Centerline
+from integer_ros.sim.config import SceneConfig
+from integer_ros.sim.meshes import MeshBuilder
+from integer_ros.sim.objects import CAR_SIZES, car
+from integer_ros.sim.scene import Scene
 
 
 @dataclass

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .meshes import MeshBuilder
+from integer_ros.sim.meshes import MeshBuilder
 
 # (length, width, height): compact, sedan, estate/SUV, van
 CAR_SIZES = np.array([[3.8, 1.70, 1.45], [4.5, 1.80, 1.45], [4.8, 1.90, 1.70],

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DatasetError
+from integer_ros.errors import DatasetError
 
 RANGE_BINS = np.arange(0.0, 90.0, 10.0)  # 0-80 m in 10 m bins
 NN_RANGES = (10.0, 30.0, 50.0)
@@ -152,7 +152,7 @@ def write_realism_report(sim_dir: str | Path, real_dir: str | Path, out_png: str
     Returns:
         The rows of :func:`compare` (also under ``"rows"`` in the JSON).
     """
-    from .realism_plot import plot_report
+    from integer_ros.sim.realism_plot import plot_report
 
     sim, real = read_scans(sim_dir, max_scans), read_scans(real_dir, max_scans)
     rows = compare(sim, real)

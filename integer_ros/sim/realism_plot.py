@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .realism import RANGE_BINS
+from integer_ros.sim.realism import RANGE_BINS
 
 
 def plot_report(sim: np.ndarray, real: np.ndarray, sim_stats: dict, real_stats: dict,

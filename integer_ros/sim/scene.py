@@ -14,14 +14,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import to_dict
-from ..errors import SimulationError
-from .centerline import Centerline, RoadNetwork, centerline_from_path, side_streets
-from .config import SimConfig
-from .ground import GroundModel, add_road, add_terrain, make_ground_model
-from .layout import Layout
-from .meshes import MeshBuilder, MeshData
-from .trajectory import Trajectory
+from integer_ros.config import to_dict
+from integer_ros.errors import SimulationError
+from integer_ros.sim.centerline import Centerline, RoadNetwork, centerline_from_path, side_streets
+from integer_ros.sim.config import SimConfig
+from integer_ros.sim.ground import GroundModel, add_road, add_terrain, make_ground_model
+from integer_ros.sim.layout import Layout
+from integer_ros.sim.meshes import MeshBuilder, MeshData
+from integer_ros.sim.trajectory import Trajectory
 
 _CACHE: dict[str, "Scene"] = {}
 _CACHE_SIZE = 2  # a scene of a 200-frame drive is ~30 MB; keep the last two

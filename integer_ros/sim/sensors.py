@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import SimulationError
-from .config import SensorConfig
+from integer_ros.errors import SimulationError
+from integer_ros.sim.config import SensorConfig
 
 
 def hdl64_elevations() -> np.ndarray:

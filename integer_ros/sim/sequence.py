@@ -10,15 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import to_dict
-from ..errors import SimulationError
-from .config import SimConfig
-from .kitti_format import KITTI_TR_00, write_calib, write_poses, write_scan, write_times
-from .lidar import simulate_scan
-from .moving import actor_scene, make_actors
-from .scene import build_scene
-from .sensors import resolve_sensor
-from .trajectory import build_trajectory, kitti_calib_path, kitti_root, read_calib_tr
+from integer_ros.config import to_dict
+from integer_ros.errors import SimulationError
+from integer_ros.sim.config import SimConfig
+from integer_ros.sim.kitti_format import KITTI_TR_00, write_calib, write_poses, write_scan, write_times
+from integer_ros.sim.lidar import simulate_scan
+from integer_ros.sim.moving import actor_scene, make_actors
+from integer_ros.sim.scene import build_scene
+from integer_ros.sim.sensors import resolve_sensor
+from integer_ros.sim.trajectory import build_trajectory, kitti_calib_path, kitti_root, read_calib_tr
 
 _OWN_FILES = ("poses.txt", "calib.txt", "times.txt", "sim_config.yaml")
 

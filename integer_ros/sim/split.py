@@ -11,10 +11,10 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
-from ..config import to_dict
-from .config import SimConfig
-from .sequence import simulate_sequence
-from .trajectory import kitti_num_poses
+from integer_ros.config import to_dict
+from integer_ros.sim.config import SimConfig
+from integer_ros.sim.sequence import simulate_sequence
+from integer_ros.sim.trajectory import kitti_num_poses
 
 
 def sequence_config(cfg: SimConfig, sequence: int, frames: int | None = None) -> SimConfig:

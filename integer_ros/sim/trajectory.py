@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import SimulationError
-from ..geometry import invert, make_transform, rotation_about_axis, yaw_rotation
-from .config import SimConfig, TrajectoryConfig, default_poses_dir
+from integer_ros.errors import SimulationError
+from integer_ros.geometry import invert, make_transform, rotation_about_axis, yaw_rotation
+from integer_ros.sim.config import SimConfig, TrajectoryConfig, default_poses_dir
 
 
 @dataclass

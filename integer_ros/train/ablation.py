@@ -43,7 +43,7 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
 def variant_overrides(name: str, teacher: Path, steps: int) -> list[str]:
     """The ``--set`` list of one variant (see the module docstring)."""
     if name not in VARIANTS:
-        from ..errors import ConfigError
+        from integer_ros.errors import ConfigError
 
         raise ConfigError(f"ablate: unknown variant '{name}'; use {', '.join(VARIANTS)}")
     start = "none" if name == "no_sti" else str(teacher)
@@ -87,7 +87,7 @@ def run_variants(config: Path, names: list[str], teacher: Path, steps: int, out:
 
 def first_tir(log_csv: Path, fraction: float) -> float:
     """Mean teacher inlier ratio over the first ``fraction`` of stage-2 steps (NaN: none)."""
-    from .logs import read_log
+    from integer_ros.train.logs import read_log
 
     rows = [r for r in read_log(log_csv) if r["stage"] == "ts"]
     head = rows[:max(1, math.ceil(fraction * len(rows)))] if rows else []
@@ -110,7 +110,7 @@ def format_table3(rows: list[dict]) -> str:
 
 
 def run_ablate(args: argparse.Namespace) -> int:
-    from ..errors import ConfigError
+    from integer_ros.errors import ConfigError
 
     names = [n.strip() for n in args.variants.split(",") if n.strip()]
     for n in names:
@@ -126,7 +126,7 @@ def run_ablate(args: argparse.Namespace) -> int:
     if not args.eval:
         print("ablate: trained; no --eval bags, no table")
         return 0
-    from ..evaluate_cli import score_checkpoints
+    from integer_ros.cli.evaluate import score_checkpoints
 
     summaries = score_checkpoints({n: out / n / "student.pt" for n in names}, args.eval,
                                   args.max_pairs_per_bin, args.eval_set)

@@ -16,8 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..config import DataConfig, MatchingConfig, ModelConfig, SC2PCRConfig, load_config
-from ..config import require as _check
+from integer_ros.config import DataConfig, MatchingConfig, ModelConfig, SC2PCRConfig, load_config
+from integer_ros.config import require as _check
 
 OPTIMIZERS = ("sgd", "adam")
 STUDENT_INITS = ("teacher", "random")

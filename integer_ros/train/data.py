@@ -23,10 +23,10 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from ..errors import DatasetError
-from ..geometry import invert
-from ..preprocess import prepare_points, voxel_downsample
-from .config import FramesConfig, MotionGateConfig, PairsConfig
+from integer_ros.errors import DatasetError
+from integer_ros.geometry import invert
+from integer_ros.registration.preprocess import prepare_points, voxel_downsample
+from integer_ros.train.config import FramesConfig, MotionGateConfig, PairsConfig
 
 STORE_VERSION = 1
 
@@ -114,8 +114,7 @@ def _kitti_frames(path: Path) -> tuple[int, Callable[[int], np.ndarray], np.ndar
     A folder with only ``velodyne/`` (real scans without calib, times or poses, such as
     ``shared/data/kitti_real_11``) is read scan by scan; training needs no more.
     """
-    from .. import kitti
-
+    from integer_ros.io import kitti
     try:
         seq = kitti.open_sequence(path)
     except DatasetError:
@@ -128,7 +127,7 @@ def _kitti_frames(path: Path) -> tuple[int, Callable[[int], np.ndarray], np.ndar
 
 def _bag_frames(path: Path, cfg: FramesConfig) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
     """(points, T_world_sensor or None) per scan of a bag, poses matched by stamp."""
-    from ..bag import bag_topics, iter_scans, read_gt_poses
+    from integer_ros.io.bag import bag_topics, iter_scans, read_gt_poses
 
     poses: dict[int, np.ndarray] = {}
     if cfg.pose_topic in bag_topics(path):

@@ -39,8 +39,8 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from .data import step_rng
-from .optim import Optimised, StepStats, generator, lr_at
+from integer_ros.train.data import step_rng
+from integer_ros.train.optim import Optimised, StepStats, generator, lr_at
 
 T = TypeVar("T")
 LAUNCH_VARS = ("RANK", "WORLD_SIZE")

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import torch
 
-from ..config import SC2PCRConfig
-from .config import FGCConfig
+from integer_ros.config import SC2PCRConfig
+from integer_ros.train.config import FGCConfig
 
 
 @dataclass
@@ -76,7 +76,7 @@ def geometric_split(xyz_p: torch.Tensor, xyz_q: torch.Tensor, corr: torch.Tensor
     Returns:
         inlier mask ``(K,) bool`` and the pose ``(4, 4) float32`` mapping P into Q.
     """
-    from ..sc2pcr import estimate_pose
+    from integer_ros.registration.sc2pcr.estimator import estimate_pose
 
     if len(corr) < 3:
         eye = torch.eye(4, device=xyz_p.device)
@@ -88,7 +88,7 @@ def geometric_split(xyz_p: torch.Tensor, xyz_q: torch.Tensor, corr: torch.Tensor
 def _match(fp: torch.Tensor, fq: torch.Tensor, rows_p: torch.Tensor, rows_q: torch.Tensor,
            mode: str) -> tuple[torch.Tensor, torch.Tensor]:
     """Feature matches among the given rows: pairs ``(K, 2)`` and their feature distance."""
-    from ..matching import match_features
+    from integer_ros.registration.matching import match_features
 
     i, j, dist = match_features(fp[rows_p], fq[rows_q], mode=mode)
     return torch.stack([rows_p[i], rows_q[j]], dim=1), dist

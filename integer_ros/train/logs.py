@@ -7,7 +7,7 @@ import math
 import os
 from pathlib import Path
 
-from .optim import StepStats
+from integer_ros.train.optim import StepStats
 
 FIELDS = list(StepStats("", 0, 0.0, 0.0).as_dict())
 STAGE_ORDER = {"sti": 0, "ts": 1}

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from .config import RegLossConfig
+from integer_ros.train.config import RegLossConfig
 
 _EPS = 1e-9  # inside sqrt: a zero distance keeps a finite gradient
 

@@ -22,8 +22,8 @@ from dataclasses import replace
 
 import torch
 
-from .config import MotionGateConfig
-from .fgc import FGCResult
+from integer_ros.train.config import MotionGateConfig
+from integer_ros.train.fgc import FGCResult
 
 
 def expected_length(T_probe_source: torch.Tensor, gap: int, probe_gap: int) -> float:

@@ -9,9 +9,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..config import ModelConfig
-from ..preprocess import prepare_points
-from .config import OptimConfig, TrainConfig
+from integer_ros.config import ModelConfig
+from integer_ros.registration.preprocess import prepare_points
+from integer_ros.train.config import OptimConfig, TrainConfig
 
 NAN = float("nan")
 
@@ -52,7 +52,7 @@ class StepStats:
 
 def build_model(cfg: ModelConfig, seed: int, device: torch.device) -> nn.Module:
     """A fresh backbone with seeded weights (the global RNG is left as it was)."""
-    from ..model import ResUNet
+    from integer_ros.model.backbone import ResUNet
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
@@ -95,7 +95,7 @@ def generator(rng: np.random.Generator) -> torch.Generator:
 
 def sample(n: int, k: int, gen: torch.Generator, device) -> torch.Tensor:
     """Sorted seeded subset of ``min(n, k)`` rows (the Registrator's sampling)."""
-    from ..matching import sample_indices
+    from integer_ros.registration.matching import sample_indices
 
     return sample_indices(n, k, gen, device)
 

@@ -16,10 +16,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from . import distributed
-from .config import PBSAConfig
-from .fgc import FGCResult
-from .losses import anchor_push_loss
+from integer_ros.train import distributed
+from integer_ros.train.config import PBSAConfig
+from integer_ros.train.fgc import FGCResult
+from integer_ros.train.losses import anchor_push_loss
 
 
 @dataclass
@@ -61,7 +61,7 @@ def adapt_teacher(teacher: nn.Module, inputs: list[PassInput], pass1: list[FGCRe
     over ranks, so every rank holds the same phi, the one a single process would adapt
     on the whole batch.  A rank without hard samples still steps phi with the others.
     """
-    from ..model import forward_points
+    from integer_ros.model.backbone import forward_points
 
     plan = []  # (pair, positive pairs, hard pairs, A+) in sample rows
     for k, res in enumerate(pass1):

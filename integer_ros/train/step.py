@@ -29,17 +29,17 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..config import ModelConfig, resolve_device
-from ..geometry import transform_points
-from ..preprocess import voxel_downsample
-from . import distributed, motion_gate, turn
-from .config import TrainConfig
-from .data import ScanPair
-from .fgc import FGCResult, dense_labels, mine, residuals, sparse_labels
-from .losses import anchor_corr_loss, hardest_contrastive
-from .optim import (NAN, Optimised, StepStats, build_model, choice, ema_update, prepare,
+from integer_ros.config import ModelConfig, resolve_device
+from integer_ros.geometry import transform_points
+from integer_ros.registration.preprocess import voxel_downsample
+from integer_ros.train import distributed, motion_gate, turn
+from integer_ros.train.config import TrainConfig
+from integer_ros.train.data import ScanPair
+from integer_ros.train.fgc import FGCResult, dense_labels, mine, residuals, sparse_labels
+from integer_ros.train.losses import anchor_corr_loss, hardest_contrastive
+from integer_ros.train.optim import (NAN, Optimised, StepStats, build_model, choice, ema_update, prepare,
                     sample)
-from .pbsa import PassInput, adapt_teacher
+from integer_ros.train.pbsa import PassInput, adapt_teacher
 
 TS_STREAM = 12  # rng stream of stage-2 steps (data.py draws pairs from stream 2)
 __all__ = ["ScanPair", "StepStats", "TeacherStudentStep", "build_model", "ema_update"]
@@ -141,7 +141,7 @@ class TeacherStudentStep(Optimised):
     def _teacher_pass(self, dense, pairs, rngs, gens):
         """Teacher features of the dense views, FGC samples, FGCM pass 1, and per pair the
         motion gate's probe: the teacher's pose for (source, probe), or None (no gate)."""
-        from ..model import forward_points
+        from integer_ros.model.backbone import forward_points
 
         c, dev = self.cfg, self.device
         probed = [k for k, p in enumerate(pairs)
@@ -187,7 +187,7 @@ class TeacherStudentStep(Optimised):
 
     def _adapted_pass(self, dense, kps, inputs, pass1, gens):
         """PBSA on a transient copy phi of the teacher, then FGCM pass 2 with phi."""
-        from ..model import forward_points
+        from integer_ros.model.backbone import forward_points
 
         c = self.cfg
         phi, loss, n_hard = adapt_teacher(self.teacher, inputs, pass1, c.pbsa,
@@ -216,7 +216,7 @@ class TeacherStudentStep(Optimised):
 
         With ``student_yaw_deg`` the student's source views are turned (turn.py); its
         labels and pose follow the turn."""
-        from ..model import forward_points
+        from integer_ros.model.backbone import forward_points
 
         c, dev = self.cfg, self.device
         n = len(dense)
@@ -264,7 +264,7 @@ class TeacherStudentStep(Optimised):
         zero = f_p.sum() * 0.0
         if not c.abcont.enabled or len(labels) == 0:  # no trusted pose: no anchors either
             return reg, zero
-        from ..matching import match_features
+        from integer_ros.registration.matching import match_features
 
         rows_p = sample(len(kp_p), c.fgc.num_samples, gen, kp_p.device)
         rows_q = sample(len(kp_q), c.fgc.num_samples, gen, kp_q.device)
@@ -287,8 +287,8 @@ class TeacherStudentStep(Optimised):
     def save(self, path, extra: dict | None = None, global_step: int | None = None):
         """Atomic checkpoint: the student's weights (what the Registrator loads) plus the
         teacher, optimizer and step in ``extra`` (what :meth:`resume` restores)."""
-        from ..checkpoint import save_checkpoint
-        from ..config import to_dict
+        from integer_ros.model.checkpoint import save_checkpoint
+        from integer_ros.config import to_dict
 
         info = {"stage": "ts", "stage_step": self.step_count, "seed": self.cfg.seed,
                 "teacher": self.teacher.state_dict(), "torch_rng": torch.get_rng_state(),
@@ -305,7 +305,7 @@ class TeacherStudentStep(Optimised):
 
         The architecture comes from the checkpoint, not from ``cfg.model``.
         """
-        from ..checkpoint import load_checkpoint, model_from_checkpoint
+        from integer_ros.model.checkpoint import load_checkpoint, model_from_checkpoint
 
         dev = torch.device(device) if device is not None else resolve_device(cfg.model.device)
         model, meta = model_from_checkpoint(path, dev)

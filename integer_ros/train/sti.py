@@ -20,11 +20,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..geometry import make_transform, rotation_about_axis, transform_points, yaw_rotation
-from . import distributed
-from .config import STIConfig, TrainConfig
-from .losses import hardest_contrastive, positives_from_transform
-from .optim import Optimised, StepStats, prepare
+from integer_ros.geometry import make_transform, rotation_about_axis, transform_points, yaw_rotation
+from integer_ros.train import distributed
+from integer_ros.train.config import STIConfig, TrainConfig
+from integer_ros.train.losses import hardest_contrastive, positives_from_transform
+from integer_ros.train.optim import Optimised, StepStats, prepare
 
 STI_STREAM = 11  # rng stream of stage-1 steps (data.py draws frames from stream 1)
 
@@ -133,7 +133,7 @@ class TeacherInitStep(Optimised):
 
     def step(self, scans: list[np.ndarray]) -> StepStats:
         """One update on one fragment pair per scan."""
-        from ..model import forward_points
+        from integer_ros.model.backbone import forward_points
 
         t0 = time.perf_counter()
         c, dev = self.cfg, self.device

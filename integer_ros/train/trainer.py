@@ -5,7 +5,7 @@ The loop reads as the method does::
     stores  = frame stores of the sources (decoded once)
     stage 1 for each step: scans -> TeacherInitStep.step -> log, checkpoint
     stage 2 for each step: pairs at the scheduled gap -> TeacherStudentStep.step -> ...
-    student.pt  (loads with integer_ros.checkpoint.model_from_checkpoint)
+    student.pt  (loads with integer_ros.model.checkpoint.model_from_checkpoint)
 
 ``OUT/last.pt`` holds everything needed to continue (weights, teacher, optimizer, stage,
 step, RNG); every step's randomness is a function of (seed, step), so a run killed and
@@ -27,15 +27,15 @@ from pathlib import Path
 
 import torch
 
-from ..config import resolve_device, to_dict
-from ..errors import CheckpointError, ConfigError
-from . import distributed
-from .config import TrainConfig
-from .data import PairSchedule, load_pairs, open_stores, sti_frames
-from .logs import CsvLog, NullLog, plot_log
-from .optim import StepStats, build_model
-from .step import TeacherStudentStep
-from .sti import TeacherInitStep
+from integer_ros.config import resolve_device, to_dict
+from integer_ros.errors import CheckpointError, ConfigError
+from integer_ros.train import distributed
+from integer_ros.train.config import TrainConfig
+from integer_ros.train.data import PairSchedule, load_pairs, open_stores, sti_frames
+from integer_ros.train.logs import CsvLog, NullLog, plot_log
+from integer_ros.train.optim import StepStats, build_model
+from integer_ros.train.step import TeacherStudentStep
+from integer_ros.train.sti import TeacherInitStep
 
 LAST, STUDENT, TEACHER_STI = "last.pt", "student.pt", "teacher_sti.pt"
 SNAPSHOTS = "snapshots"  # stage-2 students every log.snapshot_every steps
@@ -60,7 +60,7 @@ RESUME_FREE = ("log", "model.device", "model.num_threads", "frames.cache_dir")
 
 def _comparable(cfg_dict: dict) -> dict:
     """The config that must match to resume: all but where and how verbosely it runs."""
-    from ..config import flatten
+    from integer_ros.config import flatten
 
     return {k: v for k, v in flatten(cfg_dict).items()
             if not any(k == f or k.startswith(f + ".") for f in RESUME_FREE)}
@@ -68,7 +68,7 @@ def _comparable(cfg_dict: dict) -> dict:
 
 def _with_defaults(saved: dict | None) -> dict:
     """A saved config read through today's schema: keys added since take their defaults."""
-    from ..config import from_dict
+    from integer_ros.config import from_dict
 
     try:
         return to_dict(from_dict(TrainConfig, saved or {}))
@@ -77,7 +77,7 @@ def _with_defaults(saved: dict | None) -> dict:
 
 
 def _read_resume(out_dir: Path, cfg: TrainConfig, device) -> dict | None:
-    from ..checkpoint import load_checkpoint
+    from integer_ros.model.checkpoint import load_checkpoint
 
     path = out_dir / LAST
     if not path.is_file():
@@ -92,7 +92,7 @@ def _read_resume(out_dir: Path, cfg: TrainConfig, device) -> dict | None:
 
 def _save_last(out_dir: Path, cfg: TrainConfig, stage: str, stepper, global_step: int) -> None:
     """The resume checkpoint: trained weights, optimizer, teacher, stage, step, RNG."""
-    from ..checkpoint import save_checkpoint
+    from integer_ros.model.checkpoint import save_checkpoint
 
     if distributed.is_main():  # DDP: rank 0 writes; the unwrapped modules, as always
         if stage == "ts":
@@ -106,7 +106,7 @@ def _save_last(out_dir: Path, cfg: TrainConfig, stage: str, stepper, global_step
 
 
 def _save_model(path: Path, model, cfg: TrainConfig, role: str, stepper, step: int) -> Path:
-    from ..checkpoint import save_checkpoint
+    from integer_ros.model.checkpoint import save_checkpoint
 
     extra = {"role": role, "sources": list(cfg.frames.sources), "stage_step": stepper.step_count,
              "seed": cfg.seed, "voxel_size": cfg.data.voxel_size, **distributed.record()}
@@ -244,7 +244,7 @@ def _initial_teacher(cfg: TrainConfig, device: torch.device):
     ``default``) is where stage 1 continues from, or, with ``sti.enabled: false``, the
     teacher stage 2 starts from: the ablations share one STI teacher this way.
     """
-    from ..checkpoint import load_checkpoint, load_weights, resolve_checkpoint
+    from integer_ros.model.checkpoint import load_checkpoint, load_weights, resolve_checkpoint
 
     teacher = build_model(cfg.model, cfg.seed, device)
     path = resolve_checkpoint(cfg.model.checkpoint)

@@ -17,8 +17,8 @@ import math
 import numpy as np
 import torch
 
-from ..geometry import invert, make_transform, yaw_rotation
-from .fgc import nn_pairs
+from integer_ros.geometry import invert, make_transform, yaw_rotation
+from integer_ros.train.fgc import nn_pairs
 
 
 def draw_turn(gen: torch.Generator, max_deg: float) -> np.ndarray | None:

@@ -18,7 +18,7 @@ pytest.importorskip("rclpy")
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # never leave loopback
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 200)))
 
-from integer_ros.ros.harness import NodeProcess, RosGraph, ros_environment  # noqa: E402
+from integer_ros.ros.tools.harness import NodeProcess, RosGraph, ros_environment  # noqa: E402
 from ros_helpers import FRAMES  # noqa: E402
 
 
@@ -36,7 +36,7 @@ def sim_sequence(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def sim_bag(sim_sequence) -> Path:
-    from integer_ros.bag import convert_kitti
+    from integer_ros.io.bag import convert_kitti
 
     bag = sim_sequence.parent / "sim_vlp16_bag"
     convert_kitti(sim_sequence, bag)
@@ -46,7 +46,7 @@ def sim_bag(sim_sequence) -> Path:
 @pytest.fixture(scope="session")
 def ground_truth(sim_bag):
     """(stamps_ns, T_world_velodyne) of the bag."""
-    from integer_ros.bag import read_gt_poses
+    from integer_ros.io.bag import read_gt_poses
 
     return read_gt_poses(sim_bag)
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from integer_ros.ros.harness import NodeProcess, Recorder, RosGraph, wait_until
+from integer_ros.ros.tools.harness import NodeProcess, Recorder, RosGraph, wait_until
 
 FRAMES = 21  # 20 consecutive pairs: 95% allows one failure
 # Small enough for 2 shared CPU cores: FPFH + SC2-PCR on ~24k-point VLP-16 scans takes
@@ -36,7 +36,7 @@ def wait_for(cond, timeout: float, what: str, node: NodeProcess | None = None) -
 
 
 def read_clouds(seq_dir: Path) -> list:
-    from integer_ros.kitti import open_sequence
+    from integer_ros.io.kitti import open_sequence
 
     seq = open_sequence(seq_dir)
     return [seq.read(i) for i in range(len(seq))], seq.poses

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from integer_ros.adapt import CheckpointRotation
-from integer_ros.ros.harness import NodeProcess, Recorder
+from integer_ros.train.adapt.core import CheckpointRotation
+from integer_ros.ros.tools.harness import NodeProcess, Recorder
 from integer_ros.ros.msgs import cloud_to_msg
 from ros_helpers import FAST, call_service, merge, read_clouds, reliable, wait_until
 
@@ -68,8 +68,8 @@ def start_weights(tmp_path_factory) -> Path:
     """A tiny network's weights, what the shipped ones are to the real node."""
     import torch
 
-    from integer_ros.adapt import load_adapt_config
-    from integer_ros.checkpoint import save_checkpoint
+    from integer_ros.train.adapt.core import load_adapt_config
+    from integer_ros.model.checkpoint import save_checkpoint
     from integer_ros.config import flatten
     from integer_ros.train.step import build_model
 
@@ -117,7 +117,7 @@ def test_adaptation_hot_swap_services_and_resume_after_kill_9(sim_bag, sim_seque
     from sensor_msgs.msg import PointCloud2
     from std_msgs.msg import String
 
-    from integer_ros.checkpoint import checkpoint_id
+    from integer_ros.model.checkpoint import checkpoint_id
 
     out = tmp_path / "adapt_out"
     params = merge(merge(TINY, OPEN_GUARD), {"model": {"checkpoint": str(start_weights)},

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from integer_ros.ros.harness import Recorder
+from integer_ros.ros.tools.harness import Recorder
 from integer_ros.ros.msgs import cloud_to_msg, matrix_from_pose
 from ros_helpers import (FAST, call_service, merge, read_clouds, reliable,
                          set_remote_parameter, wait_ready, wait_until)
@@ -21,9 +21,9 @@ NS = 1_000_000_000
 def _random_checkpoint(path: Path, seed: int) -> Path:
     import torch
 
-    from integer_ros.checkpoint import save_checkpoint
+    from integer_ros.model.checkpoint import save_checkpoint
     from integer_ros.config import ModelConfig
-    from integer_ros.model import ResUNet
+    from integer_ros.model.backbone import ResUNet
 
     torch.manual_seed(seed)
     return save_checkpoint(path, ResUNet(ModelConfig()), ModelConfig())
@@ -34,7 +34,7 @@ def test_reset_reload_and_announced_weights(sim_sequence, graph, start_node, tmp
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
 
-    from integer_ros.checkpoint import checkpoint_id
+    from integer_ros.model.checkpoint import checkpoint_id
 
     good = _random_checkpoint(tmp_path / "good.pt", 0)
     newer = _random_checkpoint(tmp_path / "newer.pt", 1)

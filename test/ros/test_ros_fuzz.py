@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from integer_ros.errors import CloudFormatError
-from integer_ros.pc2_fuzz import corpus
-from integer_ros.pointcloud2 import cloud_from_msg
-from integer_ros.ros.harness import Recorder
+from integer_ros.io.pc2_fuzz import corpus
+from integer_ros.io.pointcloud2 import cloud_from_msg
+from integer_ros.ros.tools.harness import Recorder
 from integer_ros.ros.msgs import cloud_to_msg
 from ros_helpers import FAST, merge, read_clouds, reliable, wait_ready, wait_until
 from test_ros_adapt import start_weights  # noqa: F401 - the fixture

@@ -6,7 +6,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from integer_ros import config as C  # noqa: E402
-from integer_ros.cloud import Cloud  # noqa: E402
+from integer_ros.io.cloud import Cloud  # noqa: E402
 from integer_ros.errors import ConfigError  # noqa: E402
 from integer_ros.geometry import make_transform, rotation_about_axis  # noqa: E402
 from integer_ros.ros import msgs  # noqa: E402

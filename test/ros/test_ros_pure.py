@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from integer_ros.geometry import invert, make_transform, yaw_rotation
-from integer_ros.odometry import (HUGE_VARIANCE, KeyframePolicy, OdometryTracker,
+from integer_ros.registration.odometry import (HUGE_VARIANCE, KeyframePolicy, OdometryTracker,
                                   covariance_from_inliers, inliers_from_covariance,
                                   rotation_vector, twist_from_motion)
 from integer_ros.ros.pairing import DropOldestQueue, StampPairer
@@ -213,9 +213,9 @@ class Block:
         return None
 
 sys.meta_path.insert(0, Block())
-import integer_ros.ros, integer_ros.ros.pairing, integer_ros.ros.stats, integer_ros.odometry
-import integer_ros.ros.cli
-from integer_ros.cli import build_parser
+import integer_ros.ros, integer_ros.ros.pairing, integer_ros.ros.stats, integer_ros.registration.odometry
+import integer_ros.cli.ros
+from integer_ros.cli.main import build_parser
 build_parser().parse_args(['register', '--ros-args', '-p', 'a:=1'])
 print('ok')
 """

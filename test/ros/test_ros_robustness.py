@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from integer_ros.cloud import Cloud
-from integer_ros.ros.harness import Recorder
+from integer_ros.io.cloud import Cloud
+from integer_ros.ros.tools.harness import Recorder
 from integer_ros.ros.msgs import cloud_to_msg
 from ros_helpers import FAST, merge, read_clouds, reliable, wait_ready, wait_until
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from integer_ros.geometry import invert
-from integer_ros.ros.harness import Recorder
+from integer_ros.ros.tools.harness import Recorder
 from integer_ros.ros.msgs import covariance_from_msg, matrix_from_pose
 from ros_helpers import FAST, FRAMES, errors_vs_truth, merge, wait_ready, wait_until
 

@@ -1,0 +1,1 @@
+"""The `integer-ros` command line: argparse lives here and nowhere below it."""

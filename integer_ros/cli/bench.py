@@ -1,0 +1,117 @@
+"""`integer-ros bench`: prints a table per section and writes all figures as JSON.
+
+Each section is a small module with ``run(args) -> dict`` and ``format_lines(dict)``;
+this file only parses the options, states the machine and dispatches:
+
+  sim           simulator ray casting per sensor preset           (simulator.py)
+  stages        per-stage cost of one registration                 (stages.py)
+  sc2pcr        SC2-PCR against the number of correspondences      (sc2pcr_sweep.py)
+  scaling       register cost against scan size                    (scaling.py)
+  memory        peak RSS of the register and adapt nodes (ROS 2)   (memory.py)
+  train         teacher-student step and FGCM pass                 (training.py)
+  alternatives  FPFH+RANSAC, FPFH+SC2-PCR and the learned path     (alternatives.py)
+  ddp           training steps/s with 1 and 2 torchrun processes   (ddp.py)
+  threads       one registration from the main thread vs a worker  (threads.py)
+
+Timings are median and p95 over ``--repeats`` runs; sections that run torch add a cuda
+column where CUDA is available.  Heavy imports wait until a section runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import platform
+from pathlib import Path
+
+MODULES = {"sim": "simulator", "stages": "stages", "sc2pcr": "sc2pcr_sweep",
+           "scaling": "scaling", "memory": "memory", "train": "training",
+           "alternatives": "alternatives", "ddp": "ddp", "threads": "threads"}
+SECTIONS = tuple(MODULES)
+
+
+def add_verbs(sub) -> None:
+    p = sub.add_parser("bench", help="benchmarks: print figures and write JSON",
+                       description="Benchmarks with the machine and thread count stated. "
+                                   f"Sections: {', '.join(SECTIONS)} (or 'all').")
+    p.add_argument("--sections", default="sim", help=f"comma list of {', '.join(SECTIONS)}, "
+                   "or all (default: sim)")
+    p.add_argument("--repeats", type=int, default=5,
+                   help="timed runs per figure (median and p95 over them; default 5)")
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch intra-op threads (default: torch's default)")
+    p.add_argument("--scan-source", choices=("auto", "real", "sim"), default="auto",
+                   help="auto: ../shared/data/kitti_real_11 when present, else simulated "
+                        "HDL-64E scans")
+    p.add_argument("--points", type=int, default=0,
+                   help="resize every scan to this many points (0: as read; small values "
+                        "make quick checks)")
+    p.add_argument("--scans", type=int, default=None,
+                   help="sim: timed scans per sensor (10); memory: scans fed to each node (4)")
+    p.add_argument("--correspondences", default=None,
+                   help="sc2pcr: comma list (default 500,1000,2000,4000,8000)")
+    p.add_argument("--sizes", default=None,
+                   help="scaling: comma list of points per scan (default 30000,60000,120000,"
+                        "250000)")
+    p.add_argument("--pairs", type=int, default=3, help="alternatives: pairs (default 3)")
+    p.add_argument("--gap", type=int, default=1, help="train: frame gap of the pairs (1)")
+    p.add_argument("--adapt-steps", type=int, default=1,
+                   help="memory: adaptation steps before the adapt node is measured (1)")
+    p.add_argument("--ddp-steps", type=int, default=4,
+                   help="ddp: steps of each stage per run (first one untimed; default 4)")
+    p.add_argument("--ddp-configs", default="smoke,kitti",
+                   help="ddp: smoke (tiny) and/or kitti (shipped widths)")
+    p.add_argument("--ddp-device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--json", type=Path, default=None, help="write the figures here")
+    p.set_defaults(func=run_bench)
+
+
+def machine() -> dict:
+    import torch
+
+    info = {"machine": platform.machine(), "cpus": os.cpu_count(),
+            "python": platform.python_version(), "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
+            "load_avg_1m": round(os.getloadavg()[0], 2)}
+    if torch.cuda.is_available():
+        info["cuda"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def _wanted(text: str) -> list[str] | None:
+    wanted = [s.strip() for s in text.split(",") if s.strip()]
+    if wanted == ["all"]:
+        return list(SECTIONS)
+    unknown = sorted(set(wanted) - set(SECTIONS))
+    if unknown or not wanted:
+        print(f"integer-ros bench: unknown section(s) {', '.join(unknown) or '(none)'}; "
+              f"use {', '.join(SECTIONS)} or all")
+        return None
+    return [s for s in SECTIONS if s in wanted]
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    wanted = _wanted(args.sections)
+    if wanted is None:
+        return 2
+    if args.repeats < 1 or args.threads < 0 or args.points < 0 or args.pairs < 1:
+        print("integer-ros bench: --repeats and --pairs must be >= 1, --threads and --points "
+              ">= 0")
+        return 2
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    out = {"machine": machine(), "repeats": args.repeats}
+    print("machine: " + ", ".join(f"{k} {v}" for k, v in out["machine"].items())
+          + f"; median and p95 over {args.repeats} runs")
+    for name in wanted:
+        mod = importlib.import_module(f"integer_ros.bench.{MODULES[name]}")
+        out[name] = res = mod.run(args)
+        print(f"\n[{name}]")
+        print("\n".join(mod.format_lines(res)))
+        if args.json:  # after every section: a long run killed midway keeps what it has
+            args.json.write_text(json.dumps(out, indent=2, default=float))
+    return 0

@@ -1,0 +1,68 @@
+"""The ``integer-ros train`` verb (added by :func:`integer_ros.cli.main._add_late_verbs`).
+
+Arguments and the config are validated before torch is imported.  The same verb runs
+under torchrun (``torchrun --nproc_per_node=N -m integer_ros train ...``): data-parallel
+over N processes, see docs/DISTRIBUTED.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _existing(path: str) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise argparse.ArgumentTypeError(f"{path}: no such file or directory")
+    return p
+
+
+def add_verbs(sub) -> None:
+    """Register ``train`` on the ``integer-ros`` subparsers."""
+    p = sub.add_parser(
+        "train", help="train the student without pose labels (STI + teacher-student)",
+        description="Stage 1 synthetic teacher initialisation, then teacher-student training "
+                    "with FGCM (PBSA + FGC), ABCont and MDS on real pairs. Poses in the data "
+                    "are used for the tIR metric only.")
+    p.add_argument("--config", type=_existing, help="training YAML, e.g. config/train_kitti.yaml")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set pbsa.enabled=false")
+    p.add_argument("--source", action="append", default=[], metavar="PATH",
+                   help="add a KITTI sequence folder or bag (replaces frames.sources)")
+    p.add_argument("--out", help="results folder (default: results/train-<config name>)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--device", help="model.device override: cpu, cuda, cuda:N or auto")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run_train)
+
+
+def train_config(args: argparse.Namespace):
+    """The TrainConfig from --config, --set and the shortcut flags (no torch import)."""
+    from integer_ros.train.config import load_train_config
+
+    overrides = list(args.overrides)
+    if args.source:
+        overrides.append("frames.sources=[" + ", ".join(repr(str(s)) for s in args.source) + "]")
+    if args.device:
+        overrides.append(f"model.device={args.device}")
+    if args.quiet:
+        overrides.append("log.progress=false")
+    return load_train_config(args.config, overrides)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    cfg = train_config(args)
+    out = Path(args.out) if args.out else Path("results") / (
+        "train-" + (Path(args.config).stem if args.config else "default"))
+    from integer_ros.train import distributed
+    from integer_ros.train.trainer import train
+
+    result = train(cfg, out, resume=args.resume)
+    if not distributed.is_main():  # DDP: under torchrun rank 0 reports
+        return 0
+    print(f"student: {result.student}")
+    if result.teacher_sti:
+        print(f"STI teacher: {result.teacher_sti}")
+    print(f"log: {result.log}  curves: {result.curves}")
+    return 0

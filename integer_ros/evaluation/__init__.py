@@ -1,0 +1,1 @@
+"""Scoring: the paper's metrics and pairs, pose-free agreement checks, soak verdicts."""

@@ -1,0 +1,1 @@
+"""The student network (FCGF ResUNet) and its self-describing checkpoints."""

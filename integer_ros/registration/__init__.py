@@ -1,0 +1,1 @@
+"""The registration engine: preprocessing, features, matching, SC2-PCR, checks, odometry."""

@@ -1,0 +1,312 @@
+"""The Registrator facade: register(source, target) -> RegistrationResult.
+
+Steps for one pair (each a small core module):
+  1. preprocess: finite, range crop, point cap          (preprocess.py)
+  2. describe each scan once: learned student features   (model.py) or FPFH (fpfh.py),
+     then a seeded sample of ``matching.num_samples`` keypoints
+  3. match sampled features one-way / mutual / top-k    (matching.py)
+  4. SC2-PCR on the correspondences                      (sc2pcr.py), or Open3D RANSAC
+  5. optional checks by above-ground overlap (overlap.py): when the learned result
+     overlaps little, SC2-PCR's distinct runner-up poses are scored too
+     (``pose_alternatives``) and the source is turned by each configured yaw, described
+     again and registered; the largest overlap wins (yaw_priors.py)
+  6. optional point-to-plane ICP (off: the paper's protocol has none)
+  7. converged = enough inliers on a scene that constrains every direction
+     (degeneracy.py); a failure is a result, never an exception.
+
+Scan descriptions (:class:`ScanFeatures`) are reusable: the node describes each scan once
+and uses it as the source of one pair and the target of the next.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from integer_ros.config import RegistratorConfig, resolve_device
+from integer_ros.registration.preprocess import prepare_points
+
+
+@dataclass
+class ScanFeatures:
+    """One scan, described once: keypoints, their features and a sampled subset."""
+
+    points: np.ndarray  # (N, 3) float32, preprocessed
+    keypoints: np.ndarray  # (M, 3) float32, one per voxel
+    feats: object  # (M, D) torch.Tensor (learned) or np.ndarray (FPFH)
+    sample: np.ndarray  # (S,) indices into keypoints used for matching
+    kind: str  # "learned" or "fpfh"
+    model_id: str = ""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    constraint_ratio: float = 1.0  # see degeneracy.py; 0: the scene cannot fix a pose
+
+
+@dataclass
+class RegistrationResult:
+    """Outcome of registering a source scan onto a target scan."""
+
+    T_target_source: np.ndarray  # (4, 4) float64
+    converged: bool
+    num_inliers: int
+    inlier_ratio: float
+    num_correspondences: int
+    method: str
+    model_id: str = ""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    yaw_prior_deg: float = 0.0  # the source turn that gave this result (0: none)
+    overlap: float = float("nan")  # above-ground overlap (overlap.py); computed with yaw priors
+    alternative: int = 0  # 1.. when an SC2-PCR runner-up pose replaced the best one
+    first_overlap: float = float("nan")  # overlap of the unchecked (first) pose
+    # runner-up poses of this attempt (not serialised; registration.pose_alternatives)
+    alternatives: list = field(default_factory=list, repr=False)
+
+    def to_dict(self) -> dict:
+        return {
+            "T_target_source": self.T_target_source.tolist(),
+            "converged": self.converged,
+            "num_inliers": self.num_inliers,
+            "inlier_ratio": self.inlier_ratio,
+            "num_correspondences": self.num_correspondences,
+            "method": self.method,
+            "model_id": self.model_id,
+            "timings_ms": self.timings_ms,
+            "yaw_prior_deg": self.yaw_prior_deg,
+            "overlap": self.overlap,
+            "alternative": self.alternative,
+            "first_overlap": self.first_overlap,
+        }
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+class Registrator:
+    """Registers LiDAR scans with the learned student (or FPFH) and SC2-PCR.
+
+    Args:
+        cfg: the registration config.
+        device: torch device; defaults to ``cfg.model.device``.
+    """
+
+    def __init__(self, cfg: RegistratorConfig, device=None):
+        import torch
+
+        self.cfg = cfg
+        self.device = torch.device(device) if device is not None else resolve_device(
+            cfg.model.device)
+        if cfg.model.num_threads > 0:
+            torch.set_num_threads(cfg.model.num_threads)
+        self._lock = threading.Lock()
+        self.model = None
+        self.model_id = ""
+        self.checkpoint_path: Path | None = None
+        self.method = cfg.registration.method
+        if self.method == "learned":
+            from integer_ros.model.checkpoint import resolve_checkpoint
+
+            path = resolve_checkpoint(cfg.model.checkpoint)
+            if path is None:
+                # No weights configured or bundled: the classical path is the fallback.
+                self.method = "fpfh"
+            else:
+                self.load_weights(path)
+
+    # ------------------------------------------------------------------ weights
+    def load_weights(self, path: str | Path) -> str:
+        """Validate a checkpoint and swap it in; on any error the current model stays.
+
+        Returns:
+            the new model id. Raises CheckpointError when the file is refused.
+        """
+        from integer_ros.model.checkpoint import checkpoint_id, model_from_checkpoint
+
+        model, _meta = model_from_checkpoint(path, self.device)  # raises, keeps the old one
+        new_id = checkpoint_id(path)
+        with self._lock:
+            self.model, self.model_id, self.checkpoint_path = model, new_id, Path(path)
+            self.method = "learned"
+        return new_id
+
+    # ------------------------------------------------------------------ description
+    def describe(self, points: np.ndarray) -> ScanFeatures:
+        """Preprocess one scan and compute its keypoints, features and sample."""
+        c = self.cfg
+        t0 = time.perf_counter()
+        pts = prepare_points(points, c.data.min_range, c.data.max_range, c.data.max_points,
+                             seed=c.registration.seed)
+        return self._describe_prepared(pts, {"preprocess": _ms(t0)})
+
+    def _describe_prepared(self, pts: np.ndarray, timings: dict[str, float],
+                           constraint: float | None = None) -> ScanFeatures:
+        c = self.cfg
+        t0 = time.perf_counter()
+        with self._lock:
+            model, model_id, method = self.model, self.model_id, self.method
+        if method == "learned":
+            from integer_ros.model.backbone import extract_features
+
+            kp, feats = extract_features(model, pts, c.data.voxel_size, self.device)
+            kind = "learned"
+        else:
+            from integer_ros.registration.fpfh import compute_fpfh
+
+            kp, feats = compute_fpfh(pts, c.fpfh)
+            kind, model_id = "fpfh", ""
+        timings["features"] = _ms(t0)
+        if constraint is None:
+            t0 = time.perf_counter()
+            from integer_ros.registration.degeneracy import constraint_ratio
+
+            constraint = constraint_ratio(kp, radius=3.0 * c.data.voxel_size)
+            timings["degeneracy"] = _ms(t0)
+        rng = np.random.default_rng(c.registration.seed)
+        n = len(kp)
+        sample = (np.arange(n) if n <= c.matching.num_samples
+                  else np.sort(rng.choice(n, c.matching.num_samples, replace=False)))
+        return ScanFeatures(pts, kp, feats, sample, kind, model_id, timings, constraint)
+
+    def is_current(self, scan: ScanFeatures) -> bool:
+        """False when the scan was described with other weights than the loaded ones."""
+        with self._lock:
+            if self.method == "learned":
+                return scan.kind == "learned" and scan.model_id == self.model_id
+            return scan.kind == "fpfh"
+
+    # ------------------------------------------------------------------ registration
+    def register(self, source: np.ndarray, target: np.ndarray) -> RegistrationResult:
+        """Register two raw ``(N, 3)`` scans; returns T_target_source."""
+        return self.register_features(self.describe(source), self.describe(target))
+
+    def register_features(self, source: ScanFeatures, target: ScanFeatures) -> RegistrationResult:
+        """Register two described scans (see :meth:`describe`).
+
+        With ``registration.yaw_priors_deg`` or ``registration.pose_alternatives`` set, a
+        learned result whose above-ground overlap is below
+        ``registration.yaw_retry_below_overlap`` is checked against SC2-PCR's distinct
+        runner-up poses and retried with the source turned by each prior
+        (yaw_priors.py); the largest overlap wins.
+        """
+        r = self.cfg.registration
+        checked = (r.yaw_priors_deg or r.pose_alternatives) and source.kind == "learned"
+        result = self._register_once(source, target, r.pose_alternatives if checked else 0)
+        if not checked:
+            return result
+        from integer_ros.geometry import transform_points
+        from integer_ros.registration.overlap import overlap_scorer
+        from integer_ros.registration.yaw_priors import pick_alternative, search_yaw_priors
+
+        t0 = time.perf_counter()
+        score = overlap_scorer(source.keypoints, target.keypoints,
+                               self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
+        result.overlap = result.first_overlap = score(result.T_target_source)
+        weak = result.overlap < r.yaw_retry_below_overlap
+        if weak:
+            pick_alternative(result, score, r.yaw_switch_margin)  # empties the runner-ups
+        result.alternatives = []
+        result.timings_ms["overlap"] = _ms(t0)  # the runner-ups' scores included
+        result.timings_ms["total"] += result.timings_ms["overlap"]
+        if not weak or not r.yaw_priors_deg:
+            return result
+
+        def attempt(yaw_deg: float, T_turned_source: np.ndarray) -> RegistrationResult:
+            turned = self._describe_prepared(transform_points(T_turned_source, source.points),
+                                             {}, constraint=source.constraint_ratio)
+            return self._register_once(turned, target, r.pose_alternatives)
+
+        best = search_yaw_priors(result, r.yaw_priors_deg, attempt, score, r.yaw_switch_margin)
+        best.first_overlap = result.first_overlap
+        return best
+
+    def _register_once(self, source: ScanFeatures, target: ScanFeatures,
+                       alternatives: int = 0) -> RegistrationResult:
+        if source.kind != target.kind:
+            raise ValueError("source and target were described by different methods")
+        timings = {"features_source": source.timings_ms.get("features", 0.0),
+                   "features_target": target.timings_ms.get("features", 0.0)}
+        if len(source.sample) < 3 or len(target.sample) < 3:
+            return self._failed(source, 0, timings)
+        if self.cfg.registration.method == "fpfh-ransac" and source.kind == "fpfh":
+            return self._register_ransac(source, target, timings)
+        t0 = time.perf_counter()
+        src_xyz, tgt_xyz = self._correspondences(source, target)
+        timings["matching"] = _ms(t0)
+        t0 = time.perf_counter()
+        from integer_ros.registration.sc2pcr.estimator import sc2pcr
+
+        est = sc2pcr(src_xyz, tgt_xyz, self.cfg.sc2pcr, alternatives=alternatives)
+        timings["sc2pcr"] = _ms(t0)
+        T = np.asarray(est.T_target_source, dtype=np.float64)
+        T = self._maybe_icp(source, target, T, timings)
+        result = self._result(source, T, int(est.num_inliers), len(src_xyz), timings,
+                              target=target)
+        result.alternatives = est.alternatives
+        return result
+
+    # ------------------------------------------------------------------ pieces
+    def _correspondences(self, source: ScanFeatures, target: ScanFeatures):
+        import torch
+
+        from integer_ros.registration.matching import match_features
+
+        m = self.cfg.matching
+        fs = _as_tensor(source.feats, self.device)[torch.as_tensor(source.sample)]
+        ft = _as_tensor(target.feats, self.device)[torch.as_tensor(target.sample)]
+        si, ti, _score = match_features(fs, ft, mode=m.mode, topk=m.topk)
+        si = source.sample[si.cpu().numpy()]
+        ti = target.sample[ti.cpu().numpy()]
+        return (torch.as_tensor(source.keypoints[si], device=self.device),
+                torch.as_tensor(target.keypoints[ti], device=self.device))
+
+    def _register_ransac(self, source, target, timings) -> RegistrationResult:
+        from integer_ros.registration.fpfh import fpfh_ransac
+
+        t0 = time.perf_counter()
+        T, inliers, _fitness = fpfh_ransac(source.keypoints, source.feats, target.keypoints,
+                                           target.feats, self.cfg.ransac,
+                                           seed=self.cfg.registration.seed)
+        timings["ransac"] = _ms(t0)
+        T = self._maybe_icp(source, target, np.asarray(T, dtype=np.float64), timings)
+        return self._result(source, T, int(inliers), len(source.keypoints), timings,
+                            method="fpfh-ransac", target=target)
+
+    def _maybe_icp(self, source, target, T, timings):
+        if not self.cfg.registration.icp_refine:
+            return T
+        from integer_ros.registration.icp import refine_point_to_plane
+
+        t0 = time.perf_counter()
+        T = refine_point_to_plane(source.points, target.points, T,
+                                  self.cfg.registration.icp_threshold,
+                                  self.cfg.data.voxel_size)
+        timings["icp"] = _ms(t0)
+        return T
+
+    def _result(self, source, T, inliers, n_corr, timings, method=None,
+                target=None) -> RegistrationResult:
+        r = self.cfg.registration
+        ratio = inliers / n_corr if n_corr else 0.0
+        # many inliers on a plane or in a corridor agree with a whole family of poses:
+        # a count alone would call a wrong one converged (issue 8)
+        constrained = min(source.constraint_ratio, target.constraint_ratio
+                          if target is not None else 1.0) >= r.min_constraint_ratio
+        converged = inliers >= r.min_inliers and ratio >= r.min_inlier_ratio and constrained
+        timings["total"] = sum(v for k, v in timings.items() if k != "total")
+        return RegistrationResult(T, bool(converged), inliers, float(ratio), n_corr,
+                                  method or source.kind + "+sc2pcr", source.model_id, timings)
+
+    def _failed(self, source, n_corr, timings) -> RegistrationResult:
+        return RegistrationResult(np.eye(4), False, 0, 0.0, n_corr, source.kind,
+                                  source.model_id, timings)
+
+
+def _as_tensor(x, device):
+    import torch
+
+    if isinstance(x, torch.Tensor):
+        return x.to(device)
+    return torch.as_tensor(np.ascontiguousarray(x), device=device)

@@ -1,0 +1,1 @@
+"""Online self-adaptation, the pure core of the ``adapt`` node (no rclpy)."""

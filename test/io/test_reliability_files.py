@@ -1,0 +1,45 @@
+"""Truncated or damaged MCAP at every offset: a BagError naming the file, nothing else."""
+
+import numpy as np
+import pytest
+
+from integer_ros.io import bag
+from integer_ros.errors import BagError
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+
+
+def _mcap_bytes(kitti_sequence, tmp_path):
+    truth = kitti_sequence(n_frames=3, n_points=200)
+    summary = bag.convert_kitti(truth, tmp_path / "small")
+    return summary.mcap.read_bytes()
+
+
+def test_truncation_at_any_offset_is_a_bag_error_naming_file_and_offset(kitti_sequence,
+                                                                        tmp_path):
+    data = _mcap_bytes(kitti_sequence, tmp_path)
+    target = tmp_path / "cut.mcap"
+    cuts = sorted(set(np.linspace(0, len(data) - 1, 80).astype(int)))
+    for cut in cuts:
+        target.write_bytes(data[:cut])
+        with pytest.raises(BagError, match="cut.mcap") as err:
+            bag.validate_mcap(target)
+        assert "offset" in str(err.value), str(err.value)
+        try:  # the reader: a BagError or (never) a silent partial read of a cut file
+            list(bag.iter_scans(target))
+        except BagError as read_err:
+            assert "cut.mcap" in str(read_err)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_random_bytes_after_the_magic_are_a_bag_error(tmp_path, seed):
+    rng = np.random.default_rng(seed)
+    target = tmp_path / "junk.mcap"
+    target.write_bytes(MAGIC + rng.integers(0, 256, int(rng.integers(0, 4000)),
+                                            dtype=np.uint8).tobytes())
+    with pytest.raises(BagError, match="junk.mcap"):
+        bag.validate_mcap(target)
+    with pytest.raises(BagError, match="junk.mcap"):
+        list(bag.iter_scans(target))

@@ -1,0 +1,67 @@
+"""`integer-ros ablate` end to end on the smoke config: variants train, score, tabulate."""
+
+import json
+
+import pytest
+
+from integer_ros.cli.main import main
+from integer_ros.train.ablation import VARIANTS, first_tir, variant_overrides
+
+from test_train_smoke import SMOKE, write_sequence
+
+
+def test_variant_overrides_switch_exactly_one_component(tmp_path):
+    teacher = tmp_path / "t.pt"
+    full = variant_overrides("full", teacher, 7)
+    assert "sti.enabled=false" in full and f"model.checkpoint={teacher}" in full
+    assert "teacher_student.steps=7" in full
+    for name in ("no_abcont", "no_pbsa", "no_fgc", "no_mds"):
+        extra = set(variant_overrides(name, teacher, 7)) - set(full)
+        assert extra == {f"{name[3:]}.enabled=false"}
+    assert "model.checkpoint=none" in variant_overrides("no_sti", teacher, 7)
+    from integer_ros.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown variant"):
+        variant_overrides("no_magic", teacher, 7)
+
+
+def test_ablate_trains_scores_and_tabulates(tmp_path, capsys):
+    from integer_ros.io.bag import convert_kitti
+    from integer_ros.train.trainer import train
+    from test_train_smoke import smoke_config
+
+    seq = write_sequence(tmp_path / "seq" / "00", n_frames=10)
+    bag = tmp_path / "bag"
+    convert_kitti(seq, bag)
+    teacher = train(smoke_config(tmp_path, [seq], ["teacher_student.steps=0"]),
+                    tmp_path / "sti").teacher_sti
+    out = tmp_path / "ablate"
+    common = ["--set", f"frames.sources=['{seq}']", "--set",
+              f"frames.cache_dir={tmp_path / 'cache'}"]
+    rc = main(["ablate", "--config", str(SMOKE), "--teacher", str(teacher), "--steps", "2",
+               "--variants", "full,no_fgc", "--out", str(out), "--jobs", "2", *common,
+               "--eval", str(bag), "--max-pairs-per-bin", "1", "--eval-set",
+               "matching.num_samples=300", "--eval-set", "model.num_threads=1"])
+    assert rc == 0, (out / "full" / "train.out").read_text()[-2000:]
+    printed = capsys.readouterr().out
+    assert "w/o FGC" in printed and "tIR@1st" in printed
+    data = json.loads((out / "table3.json").read_text())
+    assert [r["variant"] for r in data["rows"]] == ["full", "no_fgc"]
+    for r in data["rows"]:
+        assert (out / r["variant"] / "student.pt").is_file()
+        tir = r["tir_first"]  # NaN when the toy teacher found no pseudo-label to score
+        assert tir != tir or 0.0 <= tir <= 1.0
+        assert r["summary"]["pairs"] > 0
+    assert set(VARIANTS) >= {"full", "no_abcont", "no_pbsa", "no_fgc", "no_mds", "no_sti"}
+
+
+def test_first_tir_is_the_mean_over_the_head_of_stage_2(tmp_path):
+    log = tmp_path / "log.csv"
+    rows = [("sti", "nan")] * 3 + [("ts", v) for v in ("0.5", "nan", "0.7", "0.1", "0.1")]
+    log.write_text("stage,step,tir\n" + "".join(f"{s},{i},{t}\n" for i, (s, t) in
+                                                 enumerate(rows)))
+    assert first_tir(log, 0.6) == pytest.approx(0.6)  # ts rows 1-3: 0.5, nan, 0.7
+    assert first_tir(log, 0.01) == pytest.approx(0.5)  # at least one row
+    assert first_tir(log, 1.0) == pytest.approx(1.4 / 4)
+    log.write_text("stage,step,tir\nsti,0,nan\n")
+    assert first_tir(log, 0.5) != first_tir(log, 0.5)  # no stage 2: NaN
