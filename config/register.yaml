@@ -10,13 +10,7 @@ register:
       max_range: 100.0
       max_points: 400000
     model:
-      checkpoint: default
-      in_channels: 1
-      out_channels: 32
-      channels: [32, 64, 128, 256]
-      tr_channels: [64, 64, 64, 128]
-      conv1_kernel_size: 5
-      bn_momentum: 0.05
+      checkpoint: default       # the architecture (widths) comes from the checkpoint
       device: cpu
       num_threads: 1            # 2 is faster where a core is left for callbacks (integer_ros/config.py)
     matching:

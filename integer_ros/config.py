@@ -34,20 +34,33 @@ class DataConfig:
 
 
 @dataclass
-class ModelConfig:
-    """Student/teacher backbone (FCGF ResUNetBN2C) and where its weights come from."""
+class WeightsConfig:
+    """Where the student's weights come from and where they run (node, CLI, evaluation).
+
+    The architecture is not configured here: it comes from the checkpoint, which records
+    the widths that built it (:func:`integer_ros.model.checkpoint.model_from_checkpoint`).
+    """
 
     # "default": the bundled weights; "" or "none": no weights (learned -> FPFH fallback);
     # otherwise a path to a checkpoint written by `integer-ros train`.
     checkpoint: str = "default"
+    device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (cuda when present)
+    num_threads: int = 0  # torch intra-op threads; 0 leaves torch's default
+
+
+@dataclass
+class ModelConfig(WeightsConfig):
+    """Training and adaptation: the weights to start from, plus the backbone (FCGF
+    ResUNetBN2C) that a fresh model (``checkpoint: none``) is built with. A run that starts
+    from a checkpoint takes the checkpoint's recorded widths. Saved in every checkpoint as
+    its ``model_config``."""
+
     in_channels: int = 1  # occupancy (ones), as FCGF on KITTI
     out_channels: int = 32
     channels: tuple[int, ...] = (32, 64, 128, 256)  # encoder widths, FCGF
     tr_channels: tuple[int, ...] = (64, 64, 64, 128)  # decoder widths, FCGF
     conv1_kernel_size: int = 5
     bn_momentum: float = 0.05
-    device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (cuda when present)
-    num_threads: int = 0  # torch intra-op threads; 0 leaves torch's default
 
 
 @dataclass
@@ -133,7 +146,7 @@ class RegistratorConfig:
     """Everything needed to register two scans."""
 
     data: DataConfig = field(default_factory=DataConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
+    model: WeightsConfig = field(default_factory=WeightsConfig)
     matching: MatchingConfig = field(default_factory=MatchingConfig)
     sc2pcr: SC2PCRConfig = field(default_factory=SC2PCRConfig)
     fpfh: FPFHConfig = field(default_factory=FPFHConfig)
@@ -317,11 +330,13 @@ def validate(cfg: Any) -> None:
         _check(cfg.voxel_size > 0, "data.voxel_size must be > 0")
         _check(0 <= cfg.min_range < cfg.max_range, "data: need 0 <= min_range < max_range")
         _check(cfg.max_points > 0, "data.max_points must be > 0")
-    elif isinstance(cfg, ModelConfig):
-        _check(len(cfg.channels) == 4 and len(cfg.tr_channels) == 4,
-               "model.channels and model.tr_channels need 4 entries each")
-        _check(all(c > 0 for c in cfg.channels + cfg.tr_channels), "model widths must be > 0")
-        _check(cfg.conv1_kernel_size % 2 == 1, "model.conv1_kernel_size must be odd")
+    elif isinstance(cfg, WeightsConfig):
+        if isinstance(cfg, ModelConfig):
+            _check(len(cfg.channels) == 4 and len(cfg.tr_channels) == 4,
+                   "model.channels and model.tr_channels need 4 entries each")
+            _check(all(c > 0 for c in cfg.channels + cfg.tr_channels),
+                   "model widths must be > 0")
+            _check(cfg.conv1_kernel_size % 2 == 1, "model.conv1_kernel_size must be odd")
         _check(cfg.device == "auto" or cfg.device == "cpu" or cfg.device.startswith("cuda"),
                f"model.device '{cfg.device}': use cpu, cuda, cuda:N or auto")
     elif isinstance(cfg, MatchingConfig):
@@ -395,7 +410,7 @@ class RegisterNodeConfig(RegistratorConfig):
     # the DDS-to-callback overhead reached a median of 131 ms (p95 up to 507) at 2 against
     # ~5 (p95 100-163) at 1, and CI failed on it once.  Set 2 where the node has a
     # core to spare for its callbacks, or more cores.
-    model: ModelConfig = field(default_factory=lambda: ModelConfig(num_threads=1))
+    model: WeightsConfig = field(default_factory=lambda: WeightsConfig(num_threads=1))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 
 

@@ -43,7 +43,7 @@ def test_unknown_key_is_an_error_naming_the_section():
     ("registration.method=icp", "registration.method"),
     ("sc2pcr.k1=true", "expected an integer"),
     ("sc2pcr.k1=5", "k1 >= k2"),
-    ("model.channels=[1,2]", "4 entries"),
+    ("model.channels=[8,8,8,8]", "unknown config key.*channels; valid: checkpoint"),
     ("matching.mode=both", "matching.mode"),
 ])
 def test_bad_values_are_refused(override, match):
@@ -57,5 +57,17 @@ def test_override_needs_key_value():
 
 
 def test_int_accepted_for_float_and_tuple_from_list():
-    cfg = load_config(RegistratorConfig, overrides=["data.voxel_size=1", "model.channels=[8,8,8,8]"])
-    assert isinstance(cfg.data.voxel_size, float) and cfg.model.channels == (8, 8, 8, 8)
+    cfg = load_config(RegistratorConfig,
+                      overrides=["data.voxel_size=1", "registration.yaw_priors_deg=[90,180]"])
+    assert isinstance(cfg.data.voxel_size, float) and cfg.registration.yaw_priors_deg == (90, 180)
+    assert all(isinstance(v, float) for v in cfg.registration.yaw_priors_deg)
+
+
+def test_training_widths_are_checked_and_the_node_takes_them_from_the_checkpoint():
+    from integer_ros.train.config import TrainConfig
+
+    with pytest.raises(ConfigError, match="4 entries"):
+        load_config(TrainConfig, overrides=["model.channels=[1,2]"])
+    cfg = load_config(TrainConfig, overrides=["model.channels=[8,8,8,8]"])
+    assert cfg.model.channels == (8, 8, 8, 8)
+    assert not hasattr(load_config(RegistratorConfig).model, "channels")

@@ -53,7 +53,8 @@ def test_every_config_field_is_a_parameter_with_type_and_description():
     specs = {s.name: s for s in param_specs()}
     assert set(specs) == set(C.flatten(C.to_dict(C.RegisterNodeConfig())))
     assert specs["sc2pcr.inlier_threshold"].ros_type.name == "DOUBLE"
-    assert specs["model.channels"].ros_type.name == "INTEGER_ARRAY"
+    assert specs["registration.yaw_priors_deg"].ros_type.name == "DOUBLE_ARRAY"
+    assert "model.channels" not in specs  # the widths come from the checkpoint
     assert specs["node.watch_weights"].ros_type.name == "BOOL"
     assert "OLDEST" in specs["node.queue_size"].description
     assert all(s.description for s in specs.values())
@@ -84,7 +85,7 @@ def test_params_file_gives_the_same_config_as_the_cli(ros_node, tmp_path):
                              ["node.keyframe_distance=2", "sc2pcr.k1=40"], node_name="register")
     assert cfg == expected
     assert node.get_parameter("node.keyframe_distance").value == 2.0  # int accepted for float
-    assert list(node.get_parameter("model.channels").value) == [32, 64, 128, 256]
+    assert node.get_parameter("model.checkpoint").value == "default"
     d = node.describe_parameter("registration.method")
     assert d.read_only and "fpfh" in d.additional_constraints and d.description
     ok = node.set_parameters([rclpy.parameter.Parameter("sc2pcr.k1", value=3)])[0]
