@@ -113,7 +113,7 @@ mds:
   voxel_size: 0.6
   lambda_sparse: 0.5
 motion_gate:                # not in the paper; see integer_ros/train/motion_gate.py
-  enabled: true             # far pairs' near-identity failures were what collapsed stage 2
+  enabled: true             # without it far pairs' near-identity failures collapse stage 2
   probe_gap: 2
   min_gap: 4
   tol_abs: 2.0

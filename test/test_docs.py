@@ -1,0 +1,122 @@
+"""The user's documents: a short README whose commands and links work, and results that say
+how to reprint every table."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+RESULTS = ROOT / "docs" / "RESULTS.md"
+
+# A command that reprints a table: in an indented or fenced code block, or in backticks.
+COMMAND = re.compile(r"^(?: {4}|\t)\s*(?:[A-Z_]+=\S+\s+)*(?:integer-ros|make)\s"
+                     r"|`(?:[A-Z_]+=\S+\s+)*(?:integer-ros|make)\s[^`]+`", re.MULTILINE)
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+# Commands in the README that start rclpy (nodes, live replay, experiments through DDS).
+STARTS_RCLPY = re.compile(r"(?:^|\s)(?:register|adapt) --ros-args|--live\b|adapt-experiment|"
+                          r"integer-ros (?:register|adapt|play|soak)\b")
+
+
+def _tables(text: str) -> list[tuple[int, int]]:
+    """(first line, line after the last) of every markdown table: a header, a |---| row."""
+    lines = text.splitlines()
+    spans, i = [], 0
+    while i < len(lines) - 1:
+        if lines[i].startswith("|") and re.match(r"^\|\s*:?-{3,}", lines[i + 1]):
+            j = i + 2
+            while j < len(lines) and lines[j].startswith("|"):
+                j += 1
+            spans.append((i, j))
+            i = j
+        else:
+            i += 1
+    return spans
+
+
+def _code_blocks(text: str) -> list[str]:
+    """Indented (4 spaces) and fenced code blocks, each as one string."""
+    blocks, current, fenced = [], [], False
+    for line in text.splitlines() + [""]:
+        if line.startswith("```"):
+            if current:
+                blocks.append("\n".join(current))
+                current = []
+            fenced = not fenced
+        elif fenced or line.startswith("    "):
+            current.append(line)
+        elif current:
+            blocks.append("\n".join(current))
+            current = []
+    return blocks
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a markdown heading."""
+    text = heading.strip().lower().replace("`", "")
+    text = re.sub(r"[^\w\- ]", "", text)
+    return text.replace(" ", "-")
+
+
+def _anchors(path: Path) -> set[str]:
+    return {_slug(m.group(1)) for m in re.finditer(r"^#+\s+(.*)$", path.read_text(), re.MULTILINE)}
+
+
+def test_readme_is_a_short_page():
+    assert README.stat().st_size < 10_000, f"README.md is {README.stat().st_size} bytes"
+
+
+def test_readme_make_commands_are_makefile_targets():
+    targets = set(re.findall(r"^([\w-]+):", (ROOT / "Makefile").read_text(), re.MULTILINE))
+    used = set(re.findall(r"(?:^|\s|`)make ([\w-]+)", README.read_text(), re.MULTILINE))
+    assert {"demo", "test"} <= used, used
+    assert used <= targets, f"README names make targets the Makefile lacks: {used - targets}"
+
+
+def test_readme_links_resolve_to_files_and_headings():
+    for target in LINK.findall(README.read_text()):
+        if target.startswith(("http://", "https://")):
+            continue
+        path, _, anchor = target.partition("#")
+        file = (ROOT / path).resolve()
+        assert file.exists(), f"README links to a missing file: {target}"
+        if anchor:
+            assert anchor in _anchors(file), f"README links to a missing heading: {target}"
+
+
+@pytest.mark.parametrize("name", ["README.md", "docs/RESULTS.md", "docs/TRAINING.md",
+                                  "docs/ADAPTATION.md", "docs/RELIABILITY.md"])
+def test_commands_that_start_rclpy_keep_dds_on_loopback(name):
+    blocks = [b for b in _code_blocks((ROOT / name).read_text()) if STARTS_RCLPY.search(b)]
+    for block in blocks:
+        assert "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in block, f"{name}:\n{block}"
+
+
+def test_readme_shows_a_node_command():
+    assert any(STARTS_RCLPY.search(b) for b in _code_blocks(README.read_text()))
+
+
+def test_every_results_table_follows_its_command():
+    text = RESULTS.read_text()
+    lines = text.splitlines()
+    spans = _tables(text)
+    assert len(spans) >= 5, "docs/RESULTS.md holds one table per claim"
+    previous_end = 0
+    for start, end in spans:
+        before = "\n".join(lines[previous_end:start])
+        assert COMMAND.search(before), (
+            f"docs/RESULTS.md line {start + 1}: no integer-ros / make command since the "
+            f"previous table: {lines[start]}")
+        previous_end = end
+
+
+def test_command_check_refuses_a_table_without_one():
+    # The check above must fail when a table loses its command.
+    text = "Intro.\n\n    integer-ros evaluate bag\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n" \
+           "Prose only.\n\n| c | d |\n|---|---|\n| 3 | 4 |\n"
+    lines, spans = text.splitlines(), _tables(text)
+    assert len(spans) == 2
+    first = "\n".join(lines[:spans[0][0]])
+    second = "\n".join(lines[spans[0][1]:spans[1][0]])
+    assert COMMAND.search(first) and not COMMAND.search(second)
