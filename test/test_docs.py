@@ -74,15 +74,19 @@ def test_readme_make_commands_are_makefile_targets():
     assert used <= targets, f"README names make targets the Makefile lacks: {used - targets}"
 
 
-def test_readme_links_resolve_to_files_and_headings():
-    for target in LINK.findall(README.read_text()):
+@pytest.mark.parametrize("name", ["README.md", "bags/README.md", "docs/RESULTS.md",
+                                  "docs/TRAINING.md", "docs/ADAPTATION.md",
+                                  "docs/RELIABILITY.md", "docs/DISTRIBUTED.md"])
+def test_links_resolve_to_files_and_headings(name):
+    doc = ROOT / name
+    for target in LINK.findall(doc.read_text()):
         if target.startswith(("http://", "https://")):
             continue
         path, _, anchor = target.partition("#")
-        file = (ROOT / path).resolve()
-        assert file.exists(), f"README links to a missing file: {target}"
+        file = (doc.parent / path).resolve() if path else doc
+        assert file.exists(), f"{name} links to a missing file: {target}"
         if anchor:
-            assert anchor in _anchors(file), f"README links to a missing heading: {target}"
+            assert anchor in _anchors(file), f"{name} links to a missing heading: {target}"
 
 
 @pytest.mark.parametrize("name", ["README.md", "docs/RESULTS.md", "docs/TRAINING.md",
@@ -120,3 +124,30 @@ def test_command_check_refuses_a_table_without_one():
     first = "\n".join(lines[:spans[0][0]])
     second = "\n".join(lines[spans[0][1]:spans[1][0]])
     assert COMMAND.search(first) and not COMMAND.search(second)
+
+
+HISTORY = re.compile(r"session [0-9]|sessions? [0-9]|issue [0-9]|issue #|\(issue|this cpu|"
+                     r"the two cores|measured here|this machine", re.IGNORECASE)
+STATED_AS_FACTS = ["README.md", "bags/README.md", "docs/RESULTS.md", "docs/TRAINING.md",
+                   "docs/ADAPTATION.md", "docs/RELIABILITY.md", "docs/DISTRIBUTED.md",
+                   "integer_ros/weights/student_kitti.json",
+                   *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "config").glob("*.yaml"))]
+
+
+@pytest.mark.parametrize("name", STATED_AS_FACTS)
+def test_documents_state_what_is_without_work_history(name):
+    hits = [line for line in (ROOT / name).read_text().splitlines() if HISTORY.search(line)]
+    assert not hits, f"{name} names sessions, issues or one machine: {hits}"
+
+
+def test_weights_provenance_is_data_that_matches_the_file():
+    import hashlib
+    import json
+
+    meta = json.loads((ROOT / "integer_ros" / "weights" / "student_kitti.json").read_text())
+    for key in ("dataset", "command", "commit", "date", "selection"):
+        assert meta[key], key
+    digest = hashlib.sha256((ROOT / "integer_ros" / "weights" / meta["file"]).read_bytes())
+    assert meta["sha256"] == digest.hexdigest()
+    assert meta["checkpoint_id"] == meta["sha256"][:12]
+    assert re.fullmatch(r"[0-9a-f]{40}", meta["commit"])
