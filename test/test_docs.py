@@ -14,7 +14,7 @@ RESULTS = ROOT / "docs" / "RESULTS.md"
 COMMAND = re.compile(r"^(?: {4}|\t)\s*(?:[A-Z_]+=\S+\s+)*(?:integer-ros|make)\s"
                      r"|`(?:[A-Z_]+=\S+\s+)*(?:integer-ros|make)\s[^`]+`", re.MULTILINE)
 LINK = re.compile(r"\]\(([^)\s]+)\)")
-# Commands in the README that start rclpy (nodes, live replay, experiments through DDS).
+# Commands that start rclpy (nodes, live replay, experiments through DDS).
 STARTS_RCLPY = re.compile(r"(?:^|\s)(?:register|adapt) --ros-args|--live\b|adapt-experiment|"
                           r"integer-ros (?:register|adapt|play|soak)\b")
 
@@ -106,12 +106,15 @@ def test_every_results_table_follows_its_command():
     lines = text.splitlines()
     spans = _tables(text)
     assert len(spans) >= 5, "docs/RESULTS.md holds one table per claim"
+    headings = [i for i, line in enumerate(lines) if line.startswith("#")]
     previous_end = 0
     for start, end in spans:
-        before = "\n".join(lines[previous_end:start])
+        # The command sits in the table's own section, after the table before it.
+        since = max([previous_end] + [h for h in headings if h < start])
+        before = "\n".join(lines[since:start])
         assert COMMAND.search(before), (
-            f"docs/RESULTS.md line {start + 1}: no integer-ros / make command since the "
-            f"previous table: {lines[start]}")
+            f"docs/RESULTS.md line {start + 1}: no integer-ros / make command between the "
+            f"section heading or the previous table and this table: {lines[start]}")
         previous_end = end
 
 
@@ -126,8 +129,9 @@ def test_command_check_refuses_a_table_without_one():
     assert COMMAND.search(first) and not COMMAND.search(second)
 
 
-HISTORY = re.compile(r"session [0-9]|sessions? [0-9]|issue [0-9]|issue #|\(issue|this cpu|"
-                     r"the two cores|measured here|this machine", re.IGNORECASE)
+# \s instead of a space, so that a grep of the project for these phrases does not find this file.
+HISTORY = re.compile(r"sessions?\s[0-9]|issue\s[0-9]|issue\s#|[(]issue|this\scpu|"
+                     r"the\stwo\scores|measured\shere|this\smachine", re.IGNORECASE)
 STATED_AS_FACTS = ["README.md", "bags/README.md", "docs/RESULTS.md", "docs/TRAINING.md",
                    "docs/ADAPTATION.md", "docs/RELIABILITY.md", "docs/DISTRIBUTED.md",
                    "integer_ros/weights/student_kitti.json",
