@@ -119,7 +119,8 @@ def run_realism(args: argparse.Namespace) -> int:
         print("realism: --max-scans must be > 0", file=sys.stderr)
         return 2
     out_dir = Path(args.out_dir) if args.out_dir else Path(args.sim_dir)
-    from integer_ros.sim.realism import format_rows, write_realism_report
+    from integer_ros.sim.realism import format_rows
+    from integer_ros.sim.realism_plot import write_realism_report
 
     try:
         rows = write_realism_report(args.sim_dir, real_dir, out_dir / "realism.png",

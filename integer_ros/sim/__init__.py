@@ -10,7 +10,7 @@ most of them need Open3D::
 Modules: ``config`` (schema), ``sensors`` (beam tables), ``trajectory`` (KITTI or
 procedural drives), ``centerline``/``ground``/``objects``/``layout``/``scene`` (the
 world), ``moving`` (cars, pedestrians), ``lidar`` (one scan), ``sequence`` / ``split``
-(KITTI folders), ``bench``, ``realism`` (sim vs real statistics), ``cli``.
+(KITTI folders), ``bench``, ``realism`` (sim vs real statistics), ``realism_plot`` (its JSON and figure).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ _LAZY = {
     "simulate_sequence": "sequence", "iter_scans": "sequence", "make_split": "split",
     "bench_scan": "bench", "build_scene": "scene", "build_trajectory": "trajectory",
     "resolve_sensor": "sensors", "simulate_scan": "lidar", "scan_statistics": "realism",
-    "compare": "realism", "write_realism_report": "realism",
+    "compare": "realism", "write_realism_report": "realism_plot",
 }
 
 __all__ = ["SceneConfig", "SensorConfig", "SimConfig", "SplitConfig", "TrajectoryConfig",

@@ -1,13 +1,12 @@
 """How close are simulated scans to real KITTI ones?  Statistics, a table, a report.
 
 :func:`scan_statistics` summarises one scan; :func:`compare` averages over two sets of
-scans and returns table rows; :func:`write_realism_report` reads two KITTI folders and
-writes JSON plus a PNG (bird's-eye views and histograms).
+scans and returns table rows; :func:`realism_report` compares two KITTI folders
+(:mod:`integer_ros.sim.realism_plot` writes it as JSON plus a PNG).
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -145,21 +144,16 @@ def read_scans(folder: str | Path, max_scans: int) -> list[np.ndarray]:
     return [load_bin(files[i]) for i in pick]
 
 
-def write_realism_report(sim_dir: str | Path, real_dir: str | Path, out_png: str | Path,
-                         out_json: str | Path, max_scans: int = 10) -> list[dict]:
-    """Compare two KITTI folders; write the table as JSON and a figure as PNG.
+def realism_report(sim_dir: str | Path, real_dir: str | Path, max_scans: int = 10
+                   ) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Compare two KITTI folders.
 
     Returns:
-        The rows of :func:`compare` (also under ``"rows"`` in the JSON).
+        The report (the rows of :func:`compare` under ``"rows"``, the example statistics),
+        and the first scan of each folder: the examples the figure shows.
     """
-    from integer_ros.sim.realism_plot import plot_report
-
     sim, real = read_scans(sim_dir, max_scans), read_scans(real_dir, max_scans)
-    rows = compare(sim, real)
     report = {"sim_dir": str(sim_dir), "real_dir": str(real_dir), "sim_scans": len(sim),
-              "real_scans": len(real), "rows": rows,
+              "real_scans": len(real), "rows": compare(sim, real),
               "sim_example": scan_statistics(sim[0]), "real_example": scan_statistics(real[0])}
-    Path(out_json).parent.mkdir(parents=True, exist_ok=True)
-    Path(out_json).write_text(json.dumps(report, indent=2))
-    plot_report(sim[0], real[0], report["sim_example"], report["real_example"], out_png)
-    return rows
+    return report, sim[0], real[0]

@@ -1,12 +1,14 @@
-"""The realism figure: bird's-eye views of a simulated and a real scan, and histograms."""
+"""The realism report's files: JSON, and a figure of bird's-eye views of a simulated and a
+real scan with histograms."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-from integer_ros.sim.realism import RANGE_BINS
+from integer_ros.sim.realism import RANGE_BINS, realism_report
 
 
 def plot_report(sim: np.ndarray, real: np.ndarray, sim_stats: dict, real_stats: dict,
@@ -59,3 +61,17 @@ def plot_report(sim: np.ndarray, real: np.ndarray, sim_stats: dict, real_stats: 
     Path(out_png).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_png, dpi=90)
     plt.close(fig)
+
+
+def write_realism_report(sim_dir: str | Path, real_dir: str | Path, out_png: str | Path,
+                         out_json: str | Path, max_scans: int = 10) -> list[dict]:
+    """Compare two KITTI folders; write the table as JSON and a figure as PNG.
+
+    Returns:
+        The rows of :func:`~.realism.compare` (also under ``"rows"`` in the JSON).
+    """
+    report, sim, real = realism_report(sim_dir, real_dir, max_scans)
+    Path(out_json).parent.mkdir(parents=True, exist_ok=True)
+    Path(out_json).write_text(json.dumps(report, indent=2))
+    plot_report(sim, real, report["sim_example"], report["real_example"], out_png)
+    return report["rows"]

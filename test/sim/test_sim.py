@@ -208,7 +208,7 @@ def test_bench_scan_reports_timing():
 def test_realism_report_files(hdl64_seq, tmp_path):
     import json
 
-    from integer_ros.sim.realism import write_realism_report
+    from integer_ros.sim.realism_plot import write_realism_report
 
     _cfg, out, _info = hdl64_seq
     rows = write_realism_report(out, out / "velodyne", tmp_path / "r.png", tmp_path / "r.json",
