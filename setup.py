@@ -30,7 +30,7 @@ setup(
             "integer-ros = integer_ros.cli.main:main",
             "register = integer_ros.ros.register_node:main",
             "adapt = integer_ros.ros.adapt_node:main",
-            "play = integer_ros.ros.player:main",
+            "play = integer_ros.cli.play:main",
         ],
     },
 )

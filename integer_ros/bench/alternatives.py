@@ -78,7 +78,7 @@ def bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
 
 
 def run(args) -> dict:
-    from integer_ros.cli.evaluate import ROW_NAMES
+    from integer_ros.evaluation.replay import ROW_NAMES
 
     clouds, picks, scans = pick_pairs(args.scan_source, getattr(args, "pairs", 3), args.points)
     devs = devices()

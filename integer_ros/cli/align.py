@@ -2,16 +2,31 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
-from integer_ros.config import RegistratorConfig
+from integer_ros.cli.common import add_config_args, config_from_args, existing
 
 
-def run_align(source: Path, target: Path, cfg: RegistratorConfig, as_json: bool = False) -> int:
+def add_verbs(sub) -> None:
+    p = sub.add_parser("align", help="register two clouds (.bin/.pcd/.ply/.npy)",
+                       description="Register SOURCE onto TARGET; prints T_target_source.")
+    p.add_argument("source", type=existing)
+    p.add_argument("target", type=existing)
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_config_args(p)
+    p.set_defaults(func=_cmd_align)
+
+
+def _cmd_align(args: argparse.Namespace) -> int:
+    return run_align(args.source, args.target, config_from_args(args), as_json=args.json)
+
+
+def run_align(source: Path, target: Path, cfg, as_json: bool = False) -> int:
     """Register SOURCE onto TARGET; prints T_target_source, inliers and timings."""
+    import numpy as np
+
     from integer_ros.io.cloud_files import read_cloud
     from integer_ros.registration.registrator import Registrator
 

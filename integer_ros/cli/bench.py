@@ -1,6 +1,7 @@
 """`integer-ros bench`: prints a table per section and writes all figures as JSON.
 
-Each section is a small module with ``run(args) -> dict`` and ``format_lines(dict)``;
+Each section is a small module with ``run(options) -> dict`` (options:
+:class:`integer_ros.bench.options.BenchOptions`) and ``format_lines(dict)``;
 this file only parses the options, states the machine and dispatches:
 
   sim           simulator ray casting per sensor preset           (simulator.py)
@@ -92,6 +93,14 @@ def _wanted(text: str) -> list[str] | None:
     return [s for s in SECTIONS if s in wanted]
 
 
+def options_from_args(args: argparse.Namespace):
+    from dataclasses import fields
+
+    from integer_ros.bench.options import BenchOptions
+
+    return BenchOptions(**{f.name: getattr(args, f.name) for f in fields(BenchOptions)})
+
+
 def run_bench(args: argparse.Namespace) -> int:
     wanted = _wanted(args.sections)
     if wanted is None:
@@ -104,12 +113,13 @@ def run_bench(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
+    opts = options_from_args(args)
     out = {"machine": machine(), "repeats": args.repeats}
     print("machine: " + ", ".join(f"{k} {v}" for k, v in out["machine"].items())
           + f"; median and p95 over {args.repeats} runs")
     for name in wanted:
         mod = importlib.import_module(f"integer_ros.bench.{MODULES[name]}")
-        out[name] = res = mod.run(args)
+        out[name] = res = mod.run(opts)
         print(f"\n[{name}]")
         print("\n".join(mod.format_lines(res)))
         if args.json:  # after every section: a long run killed midway keeps what it has

@@ -10,34 +10,39 @@ timestamped results folders with plots.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 DEFAULT_BAG = Path(__file__).resolve().parents[2] / "bags" / "sample_hdl64"
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_verbs(sub) -> None:
+    p = sub.add_parser("demo", help="evaluate the bundled sample bag offline and live",
+                       description="The README's main command: the paper's table on the "
+                                   "bundled sample bag, then a live replay through the "
+                                   "register node with its latency.")
     p.add_argument("--bag", type=Path, default=DEFAULT_BAG, help="bag with /points and /gt/pose")
     p.add_argument("--out", default="results", help="results root")
     p.add_argument("--max-pairs-per-bin", type=int, default=10,
                    help="offline pairs per distance bin (0 = all)")
     p.add_argument("--no-live", action="store_true", help="skip the live replay")
+    p.set_defaults(func=run_demo)
 
 
-def run_demo(args: argparse.Namespace, make_config) -> int:
+def run_demo(args: argparse.Namespace) -> int:
+    from integer_ros.cli import evaluate
+    from integer_ros.cli.common import registrator_config
     from integer_ros.errors import BagError
-    from integer_ros.cli.evaluate import run_evaluate
+    from integer_ros.evaluation.replay import EvaluateOptions
 
     if not Path(args.bag).exists():
         raise BagError(f"{args.bag}: sample bag not found (make sample-bag regenerates it)")
-    common = dict(bag=Path(args.bag), out=args.out, pair_stride=1, bins="5,10,20,30,40,50",
-                  points_topic="/points", pose_topic="/gt/pose", quiet=False, config=None,
-                  overrides=[], method=None, weights=None, device=None)
-    offline = argparse.Namespace(**common, live=False, max_pairs_per_bin=args.max_pairs_per_bin)
-    cfg = make_config(offline)
+    offline = EvaluateOptions(bags=(Path(args.bag),), out=Path(args.out),
+                              max_pairs_per_bin=args.max_pairs_per_bin)
+    cfg = registrator_config(None, [])
     print(f"== offline evaluation of {args.bag} (paper protocol, distance bins)")
-    rc = run_evaluate(offline, cfg)
+    rc = evaluate.run(offline, cfg)
     if rc or args.no_live:
         return rc
     print("\n== live replay through the register node (consecutive scans, DDS on loopback)")
-    live = argparse.Namespace(**common, live=True, max_pairs_per_bin=0)
-    return run_evaluate(live, cfg)
+    return evaluate.run(dataclasses.replace(offline, max_pairs_per_bin=0), cfg, live=True)

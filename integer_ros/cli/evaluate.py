@@ -1,212 +1,84 @@
-"""`integer-ros evaluate BAG`: deterministic offline replay of a bag with ground truth."""
+"""`integer-ros evaluate BAG`: deterministic offline replay of a bag with ground truth;
+``--live`` scores the same protocol through a running register node."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-import numpy as np
-
-from integer_ros.config import RegistratorConfig, to_dict
-from integer_ros.errors import BagError, ConfigError
-from integer_ros.evaluation.metrics import (PairOutcome, TestPair, format_table, make_pairs, parse_edges,
-                         plot_evaluation, score_pair, summarize, write_outcomes_csv,
-                         write_summary_json)
+from integer_ros.cli.common import add_config_args, config_from_args, existing
 
 
-def load_sequence(bag: Path, points_topic: str, pose_topic: str):
-    """Scans and ground-truth poses of a bag, matched by stamp.
-
-    Returns:
-        clouds: list of Cloud (in bag order), T_world_sensor (N, 4, 4), stamps_ns (N,).
-    """
-    from integer_ros.io.bag import iter_scans, read_gt_poses
-
-    clouds = list(iter_scans(bag, topic=points_topic))
-    if not clouds:
-        raise BagError(f"{bag}: no scans on {points_topic}")
-    stamps, poses = read_gt_poses(bag, topic=pose_topic)
-    if len(stamps) == 0:
-        raise BagError(f"{bag}: no ground truth on {pose_topic}; evaluate needs poses")
-    by_stamp = {int(s): T for s, T in zip(stamps, poses)}
-    missing = [c.stamp_ns for c in clouds if int(c.stamp_ns) not in by_stamp]
-    if missing:
-        raise BagError(f"{bag}: {len(missing)} scans have no pose at the same stamp "
-                       f"(first at {missing[0]} ns)")
-    T = np.stack([by_stamp[int(c.stamp_ns)] for c in clouds])
-    return clouds, T, np.array([c.stamp_ns for c in clouds], dtype=np.int64)
-
-
-def evaluate_pairs(registrator, clouds, pairs: list[TestPair], progress: bool = False
-                   ) -> list[PairOutcome]:
-    """Register every pair; each scan is described once and reused."""
-    from tqdm import tqdm
-
-    cache: dict[int, object] = {}
-    last_use = {}
-    for k, p in enumerate(pairs):
-        last_use[p.target] = k
-        last_use[p.source] = k
-
-    def describe(i: int):
-        if i not in cache:
-            cache[i] = registrator.describe(clouds[i].points)
-        return cache[i]
-
-    outcomes = []
-    for k, p in enumerate(tqdm(pairs, disable=None if progress else True, desc="pairs",
-                                unit="pair")):
-        res = registrator.register_features(describe(p.source), describe(p.target))
-        t = res.timings_ms.get("total", 0.0)
-        outcomes.append(score_pair(p, res.T_target_source, res.converged, res.num_inliers, t,
-                                   result=res))
-        for i in (p.source, p.target):  # free descriptions no later pair needs
-            if last_use[i] == k:
-                cache.pop(i, None)
-    return outcomes
+def add_verbs(sub) -> None:
+    p = sub.add_parser("evaluate", help="replay a bag with ground truth; the paper's table",
+                       description="Build EYOC test pairs by distance bins from the bag's "
+                                   "ground truth, register them and print RR per bin, mRR, "
+                                   "RRE and RTE.")
+    p.add_argument("bag", type=existing, nargs="+",
+                   help="rosbag2 folder(s) or .mcap with /points and /gt/pose; the pairs of "
+                        "several bags are pooled (e.g. the test split 08 09 10)")
+    p.add_argument("--out", default="results", help="results root (a timestamped folder)")
+    p.add_argument("--pair-stride", type=int, default=1, help="source frames step per bin")
+    p.add_argument("--bins", default="5,10,20,30,40,50", help="distance bin edges in metres")
+    p.add_argument("--max-pairs-per-bin", type=int, default=0, help="0 = all")
+    p.add_argument("--points-topic", default="/points")
+    p.add_argument("--pose-topic", default="/gt/pose")
+    p.add_argument("--compare", metavar="M1,M2", default="",
+                   help="score several methods on the same pairs, e.g. learned,fpfh,fpfh-ransac;"
+                        " learned@PATH adds a row for the weights in PATH; learned+yaw (or"
+                        " learned+yaw@PATH) a row with yaw priors (registration.yaw_priors_deg,"
+                        " 60..300 deg when unset)")
+    p.add_argument("--live", action="store_true",
+                   help="score through a running register node fed by the player")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_config_args(p)
+    p.set_defaults(func=_cmd_evaluate)
 
 
-def score_checkpoints(checkpoints: dict[str, Path], bags: list[Path], max_pairs: int,
-                      overrides: list[str], points_topic: str = "/points",
-                      pose_topic: str = "/gt/pose", stride: int = 1) -> dict[str, dict]:
-    """Each checkpoint + SC2-PCR on the same pairs of ``bags`` (default bins, pooled):
-    the pairs of ``evaluate --pair-stride STRIDE --max-pairs-per-bin MAX_PAIRS``.
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from integer_ros.evaluation.metrics import parse_edges
+    from integer_ros.evaluation.replay import EvaluateOptions
 
-    Used by the ablation and the adaptation experiment.  Returns summaries by name.
-    """
-    from integer_ros.config import load_config
-    from integer_ros.evaluation.metrics import DEFAULT_EDGES
-    from integer_ros.registration.registrator import Registrator
-
-    sequences = []
-    for bag in bags:
-        clouds, T, _ = load_sequence(Path(bag), points_topic, pose_topic)
-        sequences.append((clouds, make_pairs(T, DEFAULT_EDGES, stride, max_pairs)))
-    out = {}
-    for name, path in checkpoints.items():
-        cfg = load_config(RegistratorConfig, None, [f"model.checkpoint={path}",
-                                                    "registration.method=learned", *overrides])
-        reg = Registrator(cfg)
-        outcomes = []
-        for clouds, pairs in sequences:
-            outcomes += evaluate_pairs(reg, clouds, pairs)
-        out[name] = summarize(outcomes, DEFAULT_EDGES)
-        print(f"scored {name}: mRR {out[name]['mrr']:.1f} ({out[name]['pairs']} pairs)",
-              flush=True)
-    return out
-
-
-ROW_NAMES = {"learned": "learned+sc2pcr", "fpfh": "fpfh+sc2pcr", "fpfh-ransac": "fpfh+ransac"}
-
-
-YAW = "+yaw"  # suffix of a learned row with the overlap checks (yaw_priors.py)
-
-
-def parse_methods(text: str) -> list[tuple[str, str | None, bool]]:
-    """``--compare`` entries: ``METHOD`` or ``learned@WEIGHTS`` (one row per weights file);
-    ``learned+yaw`` (or ``learned+yaw@WEIGHTS``) is the learned row with the overlap
-    checks: yaw priors and SC2-PCR runner-up poses (defaults where the config has none).
-
-    Returns:
-        (method, weights path or None, yaw priors on) per entry, in order.
-    """
-    entries = []
-    for item in (m.strip() for m in (text or "").split(",")):
-        if not item:
-            continue
-        method, _, weights = item.partition("@")
-        yaw = method == "learned" + YAW
-        method = "learned" if yaw else method
-        if method not in ROW_NAMES:
-            raise ConfigError(f"--compare: unknown method '{method}'; use "
-                              f"{', '.join(ROW_NAMES)} (learned@WEIGHTS for a given checkpoint, "
-                              f"learned{YAW} with yaw priors)")
-        if weights and method != "learned":
-            raise ConfigError(f"--compare: '{item}': only learned takes @WEIGHTS")
-        entries.append((method, weights or None, yaw))
-    return entries
-
-
-def row_name(requested: str, reg, weights: str | None = None, yaw: bool = False) -> str:
-    """Table row name; says so when the learned path fell back to FPFH (no weights)."""
-    if requested == "learned" and reg.method != "learned":
-        return "fpfh+sc2pcr (no weights)"
-    name = ROW_NAMES[requested] + (YAW if yaw else "")
-    alternatives = reg.cfg.registration.pose_alternatives
-    if alternatives and reg.method == "learned":
-        name += f"+alt{alternatives}"
-    if weights:
-        path = Path(weights)
-        return f"{name} [{path.parent.name}/{path.stem}]"
-    return name
-
-
-def _method_config(cfg: RegistratorConfig, method: str, weights: str | None,
-                   yaw: bool) -> RegistratorConfig:
-    """The config of one ``--compare`` row: its method, weights and overlap checks."""
-    import dataclasses
-
-    from integer_ros.registration.yaw_priors import DEFAULT_ALTERNATIVES, DEFAULT_PRIORS_DEG
-
-    reg = dataclasses.replace(cfg.registration, method=method)
-    if yaw and not reg.yaw_priors_deg:
-        reg = dataclasses.replace(reg, yaw_priors_deg=DEFAULT_PRIORS_DEG)
-    if yaw and not reg.pose_alternatives:
-        reg = dataclasses.replace(reg, pose_alternatives=DEFAULT_ALTERNATIVES)
-    mcfg = dataclasses.replace(cfg, registration=reg)
-    if weights:
-        mcfg = dataclasses.replace(mcfg, model=dataclasses.replace(mcfg.model,
-                                                                   checkpoint=weights))
-    return mcfg
-
-
-def _bags(args: argparse.Namespace) -> list[Path]:
-    bags = args.bag if isinstance(args.bag, (list, tuple)) else [args.bag]
-    return [Path(b) for b in bags]
-
-
-def run_evaluate(args: argparse.Namespace, cfg: RegistratorConfig) -> int:
-    """Offline evaluation of one or more bags (their pairs pooled, as the paper pools
-    KITTI 08-10); ``--compare a,b`` scores several methods on the same pairs."""
-    from integer_ros.registration.registrator import Registrator
-    from integer_ros.io.results import make_results_dir, save_config
-
+    cfg = config_from_args(args)
     edges = parse_edges(args.bins)
-    bags = _bags(args)
-    if args.live:
-        if len(bags) != 1:
-            raise ConfigError("--live replays one bag at a time")
-        from integer_ros.ros.tools.live_eval import run_live_evaluate
+    opts = EvaluateOptions(bags=tuple(Path(b) for b in args.bag), out=Path(args.out),
+                           edges=edges, pair_stride=args.pair_stride,
+                           max_pairs_per_bin=args.max_pairs_per_bin,
+                           points_topic=args.points_topic, pose_topic=args.pose_topic,
+                           compare=args.compare, progress=not args.quiet)
+    return run(opts, cfg, live=args.live)
 
-        args.bag = bags[0]
-        return run_live_evaluate(args, cfg, edges)
-    methods = (parse_methods(getattr(args, "compare", None))
-               or [(cfg.registration.method, None, False)])
-    sequences = []
-    for bag in bags:
-        clouds, T_world, _stamps = load_sequence(bag, args.points_topic, args.pose_topic)
-        pairs = make_pairs(T_world, edges, args.pair_stride, args.max_pairs_per_bin)
-        sequences.append((bag, clouds, T_world, pairs))
-    if not any(seq[3] for seq in sequences):
-        raise BagError(f"{', '.join(map(str, bags))}: the trajectory has no pairs in bins {edges}")
-    out = make_results_dir(args.out, "evaluate")
-    save_config(out, to_dict(cfg))
-    rows, meta = [], []
-    for method, weights, yaw in methods:
-        reg = Registrator(_method_config(cfg, method, weights, yaw))
-        name = row_name(method, reg, weights, yaw)
-        outcomes = []
-        for _bag, clouds, _T, pairs in sequences:
-            outcomes += evaluate_pairs(reg, clouds, pairs, progress=not args.quiet)
-        rows.append((name, summarize(outcomes, edges)))
-        meta.append({"method": name, "model_id": reg.model_id, "weights": weights})
-        tag = f"{len(rows)}_{method}{'-yaw' if yaw else ''}" if len(methods) > 1 else ""
-        write_outcomes_csv(out / (f"pairs_{tag}.csv" if tag else "pairs.csv"), outcomes)
-    print(format_table(rows))
-    summary = rows[0][1] if len(rows) == 1 else {"rows": {n: s for n, s in rows}}
-    write_summary_json(out / "summary.json", summary,
-                       {"bags": [str(b) for b in bags], "methods": meta,
-                        "pairs_per_method": sum(len(seq[3]) for seq in sequences)})
-    plot_evaluation(out / "recall.png", rows, sequences[0][2])
-    print(f"results: {out}")
+
+def run(opts, cfg, live: bool = False) -> int:
+    """Evaluate with ``opts`` (an EvaluateOptions) offline or live; print the table."""
+    if live:
+        return _print_live(opts, cfg)
+    from integer_ros.evaluation.metrics import format_table
+    from integer_ros.evaluation.replay import evaluate_offline
+
+    result = evaluate_offline(opts, cfg)
+    print(format_table(result.rows))
+    print(f"results: {result.out}")
     return 0
+
+
+def _print_live(opts, cfg) -> int:
+    from integer_ros.evaluation.metrics import format_table
+    from integer_ros.ros.tools.live_eval import format_latency, live_evaluate
+
+    res = live_evaluate(opts, cfg)
+    print(format_table([(res.name, res.summary)]))
+    print(format_latency(res.latency))
+    if res.unanswered or res.timeouts:
+        print(f"{res.unanswered} of {res.sent} scans got no answer ({res.timeouts} timeouts); "
+              "see register_node.log")
+    print(f"results: {res.out}")
+    return 0 if res.node_exit_code == 0 else 1
+
+
+def score_checkpoints(*args, **kwargs) -> dict[str, dict]:
+    """:func:`integer_ros.evaluation.replay.score_checkpoints`, printing a line per
+    checkpoint scored (the progress of the experiment verbs)."""
+    from integer_ros.evaluation.replay import score_checkpoints as score
+
+    return score(*args, report=lambda line: print(line, flush=True), **kwargs)

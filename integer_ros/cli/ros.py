@@ -1,7 +1,6 @@
-"""ROS verbs of ``integer-ros``: ``register``, ``adapt`` and ``play``.
+"""The ROS nodes as verbs of ``integer-ros``: ``register`` and ``adapt``.
 
-``integer_ros.cli.main`` adds them when this module imports; nothing ROS is imported before a
-verb runs, so ``integer-ros --help`` stays fast.
+Nothing ROS is imported before a verb runs, so ``integer-ros --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -19,12 +18,6 @@ def _cmd_adapt(args: argparse.Namespace) -> int:
     from integer_ros.ros.adapt_node import main
 
     return main(["adapt", "--ros-args", *args.ros_args] if args.ros_args else ["adapt"])
-
-
-def _cmd_play(args: argparse.Namespace) -> int:
-    from integer_ros.ros.player import run_play
-
-    return run_play(args)
 
 
 def add_verbs(sub) -> None:
@@ -46,15 +39,3 @@ def add_verbs(sub) -> None:
     p.add_argument("--ros-args", dest="ros_args", nargs=argparse.REMAINDER, default=[],
                    help="everything after it goes to rclpy (--params-file, -p, -r)")
     p.set_defaults(func=_cmd_adapt)
-
-    from integer_ros.ros.player import add_arguments
-
-    p = sub.add_parser("play", help="publish a bag's topics over DDS (ros2 bag play)",
-                       description="Publish a rosbag2 folder or .mcap file with its recorded "
-                                   "timing times --rate.")
-    add_arguments(p)
-    p.set_defaults(func=_cmd_play)
-
-    from integer_ros.ros.tools.adapt_experiment import add_verbs as add_experiment
-
-    add_experiment(sub)

@@ -133,6 +133,17 @@ def run_realism(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_verbs(sub) -> None:
+    """Register ``simulate`` and ``realism`` on the ``integer-ros`` subparsers."""
+    p = sub.add_parser("simulate", help="write a simulated KITTI-format sequence",
+                       description="Ray-cast a procedural scene along a trajectory.")
+    add_simulate_arguments(p)
+    p.set_defaults(func=run_simulate)
+    p = sub.add_parser("realism", help="compare simulated and real scan statistics")
+    add_realism_arguments(p)
+    p.set_defaults(func=run_realism)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m integer_ros.cli.sim simulate|realism ...``)."""
     parser = argparse.ArgumentParser(prog="integer_ros.sim")

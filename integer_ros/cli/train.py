@@ -1,4 +1,4 @@
-"""The ``integer-ros train`` verb (added by :func:`integer_ros.cli.main._add_late_verbs`).
+"""The ``integer-ros train`` verb.
 
 Arguments and the config are validated before torch is imported.  The same verb runs
 under torchrun (``torchrun --nproc_per_node=N -m integer_ros train ...``): data-parallel
@@ -10,12 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-
-def _existing(path: str) -> Path:
-    p = Path(path)
-    if not p.exists():
-        raise argparse.ArgumentTypeError(f"{path}: no such file or directory")
-    return p
+from integer_ros.cli.common import existing
 
 
 def add_verbs(sub) -> None:
@@ -25,7 +20,7 @@ def add_verbs(sub) -> None:
         description="Stage 1 synthetic teacher initialisation, then teacher-student training "
                     "with FGCM (PBSA + FGC), ABCont and MDS on real pairs. Poses in the data "
                     "are used for the tIR metric only.")
-    p.add_argument("--config", type=_existing, help="training YAML, e.g. config/train_kitti.yaml")
+    p.add_argument("--config", type=existing, help="training YAML, e.g. config/train_kitti.yaml")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. --set pbsa.enabled=false")
     p.add_argument("--source", action="append", default=[], metavar="PATH",

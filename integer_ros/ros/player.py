@@ -1,6 +1,7 @@
 """``integer-ros play BAG`` / ``play``: publish a bag's topics over DDS with their timing.
 
-The replacement for ``ros2 bag play`` where rosbag2 is not installed. Messages are read
+The replacement for ``ros2 bag play`` where rosbag2 is not installed (its command line:
+:mod:`integer_ros.cli.play`). Messages are read
 raw (CDR bytes) with rosbags (rosbag2 folders) or the mcap library (bare ``.mcap``
 files) and published as they are with ``Publisher.publish(bytes)``: exact bytes, no
 decoding or encoding in Python. Timing follows the log time, divided by ``--rate``.
@@ -8,16 +9,14 @@ decoding or encoding in Python. Timing follows the log time, divided by ``--rate
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import struct
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from integer_ros.errors import BagError, IntegerRosError
+from integer_ros.errors import BagError
 
 ACK_TIMEOUT_S = 5.0  # at the end of a play: wait this long for reliable readers' acks
 
@@ -150,7 +149,7 @@ def qos_profile(choice: str, recorded: list) -> Any:
 
 # --------------------------------------------------------------------------- player
 
-@dataclass
+@dataclass(frozen=True)
 class PlayOptions:
     rate: float = 1.0
     clock_hz: float = 0.0  # 0: no /clock
@@ -305,52 +304,29 @@ class Player:
         self.clock_pub.publish(msg)
 
 
-# --------------------------------------------------------------------------- command line
+# --------------------------------------------------------------------------- one play
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("bag", help="rosbag2 folder or .mcap file")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
-    p.add_argument("--clock", type=float, nargs="?", const=100.0, default=0.0, metavar="HZ",
-                   help="publish rosgraph_msgs/Clock on /clock (default 100 Hz when given)")
-    p.add_argument("--loop", action="store_true", help="start again at the end")
-    p.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics")
-    p.add_argument("--start", type=float, default=0.0, help="seconds from the bag start")
-    p.add_argument("--duration", type=float, default=None, help="seconds to play")
-    p.add_argument("--qos", choices=QOS_CHOICES, default="recorded",
-                   help="publisher QoS: the recorded offer (reliable when none), reliable "
-                        "(depth 100) or sensor_data (best effort, depth 5)")
-    p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
-                   help="wait until N subscribers match on the points topic before playing")
-    p.add_argument("--wait-topic", default=None, help="topic for --wait-for-subscribers "
-                   "(default: the first PointCloud2 topic)")
-    p.add_argument("--wait-timeout", type=float, default=30.0, metavar="S")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--ros-args", dest="ros_args", nargs=argparse.REMAINDER, default=[],
-                   help="everything after it goes to rclpy (e.g. -r /points:=/velodyne)")
+def play_bag(bag: str | Path, options: PlayOptions, ros_args: list[str] | tuple[str, ...] = ()
+             ) -> int:
+    """Play ``bag`` from a node of its own (rclpy started with ``--ros-args ROS_ARGS``).
 
+    Errors are IntegerRosError, raised before rclpy starts where they can be (bad options,
+    a missing or corrupt bag). Ctrl-C ends the play quietly.
 
-def options_from_args(args: argparse.Namespace) -> PlayOptions:
-    return PlayOptions(rate=args.rate, clock_hz=args.clock or 0.0, loop=args.loop,
-                       topics=args.topics, start=args.start, duration=args.duration,
-                       qos=args.qos, wait_for_subscribers=args.wait_for_subscribers,
-                       wait_topic=args.wait_topic, wait_timeout=args.wait_timeout,
-                       progress=not args.quiet)
-
-
-def run_play(args: argparse.Namespace) -> int:
-    """The ``play`` verb: errors are IntegerRosError (the CLI prints one line, exit 2)."""
-    options = options_from_args(args)
+    Returns:
+        The number of messages published.
+    """
     options.check()
-    RawBag(args.bag)  # a missing or corrupt bag fails before rclpy starts
+    RawBag(bag)  # a missing or corrupt bag fails before rclpy starts
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=["play", "--ros-args", *args.ros_args] if args.ros_args else ["play"])
+    rclpy.init(args=["play", "--ros-args", *ros_args] if ros_args else ["play"])
     node = rclpy.create_node("integer_ros_player")
+    player = None
     try:
-        n = Player(node, args.bag, options).play()
-        if options.progress:
-            print(f"published {n} messages", file=sys.stderr)
+        player = Player(node, bag, options)
+        player.play()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # noqa: BLE001 - Ctrl-C that lands inside publish(): see ros/spin.py
@@ -359,22 +335,4 @@ def run_play(args: argparse.Namespace) -> int:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Console script ``play``."""
-    parser = argparse.ArgumentParser(prog="play", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run_play(args)
-    except IntegerRosError as err:
-        print(f"play: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    return player.published if player is not None else 0

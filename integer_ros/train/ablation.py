@@ -14,21 +14,23 @@ run's ``teacher_sti.pt``, named with ``--teacher``), "w/o STI" from seeded rando
 
 Each run is ``integer-ros train --resume`` in a child process (one torch thread each,
 ``--jobs`` at a time), so an interrupted ablation continues where it stopped.  Then every
-student is evaluated on the same pairs of the ``--eval`` bags and the table is printed:
+student is evaluated on the same pairs of the ``--eval`` bags and the table is made:
 tIR over the first ``--tir-fraction`` of stage 2 (our "first epoch": the schedule is in
-steps, not epochs), mRR, and RR / RRE / RTE in the last distance bin.
+steps, not epochs), mRR, and RR / RRE / RTE in the last distance bin.  The command line
+is :mod:`integer_ros.cli.ablate`.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 VARIANTS: dict[str, tuple[str, list[str]]] = {
     "full": ("full", []),
@@ -60,8 +62,13 @@ def _train_command(config: Path, out: Path, overrides: list[str]) -> list[str]:
 
 
 def run_variants(config: Path, names: list[str], teacher: Path, steps: int, out: Path,
-                 jobs: int, extra: list[str]) -> dict[str, int]:
-    """Train every variant (``jobs`` child processes at a time); returns exit codes."""
+                 jobs: int, extra: list[str], log: Callable[[str], None] | None = None
+                 ) -> dict[str, int]:
+    """Train every variant (``jobs`` child processes at a time); returns exit codes.
+
+    ``log`` receives a line per run started and finished.
+    """
+    log = log or (lambda _line: None)
     env = dict(os.environ, OMP_NUM_THREADS="1", OMP_WAIT_POLICY="PASSIVE")
     pending, running, codes = list(names), {}, {}
     while pending or running:
@@ -71,7 +78,7 @@ def run_variants(config: Path, names: list[str], teacher: Path, steps: int, out:
             log = open(out / name / "train.out", "ab")  # noqa: SIM115 (closed below)
             cmd = _train_command(config, out / name,
                                  variant_overrides(name, teacher, steps) + extra)
-            print(f"ablate: training {name}: {' '.join(cmd[3:])}", flush=True)
+            log(f"ablate: training {name}: {' '.join(cmd[3:])}")
             running[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                               env=env), log)
         for name, (proc, log) in list(running.items()):
@@ -79,7 +86,7 @@ def run_variants(config: Path, names: list[str], teacher: Path, steps: int, out:
                 log.close()
                 codes[name] = proc.returncode
                 del running[name]
-                print(f"ablate: {name} finished (exit {proc.returncode})", flush=True)
+                log(f"ablate: {name} finished (exit {proc.returncode})")
         if running:
             time.sleep(2.0)
     return codes
@@ -109,56 +116,59 @@ def format_table3(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run_ablate(args: argparse.Namespace) -> int:
+@dataclass(frozen=True)
+class AblationOptions:
+    """One ablation (the ``ablate`` verb's options)."""
+
+    config: Path  # training YAML
+    teacher: Path  # the shared STI teacher checkpoint
+    out: Path
+    steps: int = 100  # stage-2 steps per variant
+    variants: tuple[str, ...] = tuple(VARIANTS)
+    jobs: int = 2  # runs at a time (one thread each)
+    overrides: tuple[str, ...] = ()  # training overrides for every variant
+    eval_bags: tuple[Path, ...] = ()  # bags with ground truth; none: no table
+    eval_overrides: tuple[str, ...] = ()  # registrator overrides for the evaluation
+    max_pairs_per_bin: int = 10
+    tir_fraction: float = 0.2  # the "first epoch" of tIR, as a fraction of stage 2
+
+
+def run_ablation(opts: AblationOptions, log: Callable[[str], None] | None = None
+                 ) -> str | None:
+    """Train every variant, then score them on the evaluation bags.
+
+    Writes ``table3.txt`` and ``table3.json`` into ``opts.out``; ``log`` receives a line
+    per training started and finished and per student scored.
+
+    Returns:
+        The table (:func:`format_table3`), or None without evaluation bags.
+    """
     from integer_ros.errors import ConfigError
 
-    names = [n.strip() for n in args.variants.split(",") if n.strip()]
+    names = list(opts.variants)
     for n in names:
-        variant_overrides(n, args.teacher, args.steps)  # unknown names fail before training
-    if not args.teacher.is_file():
-        raise ConfigError(f"ablate: --teacher {args.teacher} is not a file")
-    out = Path(args.out)
-    codes = run_variants(args.config, names, args.teacher, args.steps, out, args.jobs,
-                         args.overrides)
+        variant_overrides(n, opts.teacher, opts.steps)  # unknown names fail before training
+    if not opts.teacher.is_file():
+        raise ConfigError(f"ablate: --teacher {opts.teacher} is not a file")
+    out = Path(opts.out)
+    codes = run_variants(opts.config, names, opts.teacher, opts.steps, out, opts.jobs,
+                         list(opts.overrides), log)
     failed = {n: c for n, c in codes.items() if c != 0}
     if failed:
         raise ConfigError(f"ablate: training failed for {failed}; see OUT/<variant>/train.out")
-    if not args.eval:
-        print("ablate: trained; no --eval bags, no table")
-        return 0
-    from integer_ros.cli.evaluate import score_checkpoints
+    if not opts.eval_bags:
+        return None
+    from integer_ros.evaluation.replay import score_checkpoints
 
-    summaries = score_checkpoints({n: out / n / "student.pt" for n in names}, args.eval,
-                                  args.max_pairs_per_bin, args.eval_set)
+    summaries = score_checkpoints({n: out / n / "student.pt" for n in names},
+                                  list(opts.eval_bags), opts.max_pairs_per_bin,
+                                  list(opts.eval_overrides), report=log)
     rows = [{"variant": n, "label": VARIANTS[n][0], "summary": summaries[n],
-             "tir_first": first_tir(out / n / "log.csv", args.tir_fraction)} for n in names]
+             "tir_first": first_tir(out / n / "log.csv", opts.tir_fraction)} for n in names]
     table = format_table3(rows)
-    print(table)
     (out / "table3.txt").write_text(table + "\n")
     (out / "table3.json").write_text(json.dumps(
-        {"steps": args.steps, "teacher": str(args.teacher), "bags": [str(b) for b in args.eval],
-         "max_pairs_per_bin": args.max_pairs_per_bin, "tir_fraction": args.tir_fraction,
-         "rows": rows}, indent=2, default=float))
-    print(f"table: {out / 'table3.txt'}")
-    return 0
-
-
-def add_verbs(sub) -> None:
-    """Register ``ablate`` on the ``integer-ros`` subparsers."""
-    p = sub.add_parser("ablate", help="Table 3: train and score each component switched off",
-                       description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", type=Path, required=True, help="training YAML")
-    p.add_argument("--teacher", type=Path, required=True, help="shared STI teacher checkpoint")
-    p.add_argument("--steps", type=int, default=100, help="stage-2 steps per variant")
-    p.add_argument("--variants", default=",".join(VARIANTS))
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--jobs", type=int, default=2, help="runs at a time (one thread each)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="training override for every variant")
-    p.add_argument("--eval", type=Path, nargs="*", default=[], help="bags with ground truth")
-    p.add_argument("--eval-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="registrator override for the evaluation")
-    p.add_argument("--max-pairs-per-bin", type=int, default=10)
-    p.add_argument("--tir-fraction", type=float, default=0.2,
-                   help="the 'first epoch' of tIR, as a fraction of stage 2")
-    p.set_defaults(func=run_ablate)
+        {"steps": opts.steps, "teacher": str(opts.teacher),
+         "bags": [str(b) for b in opts.eval_bags], "max_pairs_per_bin": opts.max_pairs_per_bin,
+         "tir_fraction": opts.tir_fraction, "rows": rows}, indent=2, default=float))
+    return table

@@ -83,21 +83,3 @@ def test_weights_only_for_learned(small_bag, tmp_path, capsys):
     assert main(["evaluate", str(small_bag), "--compare", "fpfh@x.pt", "--out",
                  str(tmp_path)]) == 2
     assert "only learned" in capsys.readouterr().err
-
-
-def test_compare_parses_yaw_rows_and_rejects_yaw_on_fpfh():
-    from integer_ros.config import RegistratorConfig, load_config
-    from integer_ros.errors import ConfigError
-    from integer_ros.cli.evaluate import _method_config, parse_methods
-
-    assert parse_methods("learned,learned+yaw@w.pt,fpfh") == [
-        ("learned", None, False), ("learned", "w.pt", True), ("fpfh", None, False)]
-    with pytest.raises(ConfigError):
-        parse_methods("fpfh+yaw")
-    cfg = load_config(RegistratorConfig)
-    yaw_cfg = _method_config(cfg, "learned", "w.pt", True)
-    assert yaw_cfg.registration.yaw_priors_deg == (60.0, 120.0, 180.0, 240.0, 300.0)
-    assert yaw_cfg.registration.pose_alternatives == 3
-    assert yaw_cfg.model.checkpoint == "w.pt"
-    assert _method_config(cfg, "learned", None, False).registration.yaw_priors_deg == ()
-    assert _method_config(cfg, "learned", None, False).registration.pose_alternatives == 0

@@ -56,7 +56,7 @@ def test_loop_replays_until_ctrl_c_and_recorded_qos(sim_bag, graph, ros_env):
 
     poses = _listen(graph, "/gt/pose", PoseStamped)
     play = Path(sys.executable).with_name("play")
-    cmd = [str(play)] if play.exists() else [sys.executable, "-m", "integer_ros.ros.player"]
+    cmd = [str(play)] if play.exists() else [sys.executable, "-m", "integer_ros.cli.play"]
     proc = subprocess.Popen(cmd + [str(sim_bag), "--topics", "/gt/pose", "--loop", "--rate",
                                    "10", "--qos", "recorded", "--quiet"], env=ros_env,
                             stderr=subprocess.PIPE, text=True)

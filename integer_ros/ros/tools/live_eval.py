@@ -12,8 +12,8 @@
    their distances (a [0, first edge) bin is added: consecutive scans are close), RRE,
    RTE, and the latency from the player's publish to the pose's arrival.
 
-The offline evaluate restricted to the same pairs (:func:`offline_outcomes`) gives the same
-numbers; a test checks it.
+:func:`live_evaluate` runs it and writes the results folder. The offline evaluate restricted
+to the same pairs (:func:`offline_outcomes`) gives the same numbers; a test checks it.
 """
 
 from __future__ import annotations
@@ -25,8 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from integer_ros.config import RegisterNodeConfig, RegisterNodeSection, RegistratorConfig, to_dict
-from integer_ros.errors import BagError
+from integer_ros.errors import BagError, ConfigError
 from integer_ros.evaluation.metrics import PairOutcome, TestPair, score_pair
+from integer_ros.evaluation.replay import EvaluateOptions
 from integer_ros.ros.tools.harness import (ANSWER_TIMEOUT_S, NODE_NAME, READY_TIMEOUT_S, Answer, LiveRun,
                       NodeProcess, Recorder, RosGraph, ros_environment, wait_until)
 
@@ -161,7 +162,7 @@ def score_live(pairs: list[tuple[TestPair, Answer | None]], run: LiveRun,
 def offline_outcomes(bag: Path, cfg: RegistratorConfig, pairs: list[TestPair],
                      points_topic: str = "/points") -> list[PairOutcome]:
     """The offline evaluate (same Registrator, same bag decoding) on the given pairs."""
-    from integer_ros.cli.evaluate import evaluate_pairs
+    from integer_ros.evaluation.replay import evaluate_pairs
     from integer_ros.io.bag import iter_scans
     from integer_ros.registration.registrator import Registrator
 
@@ -212,41 +213,54 @@ def format_latency(lat: dict[str, float]) -> str:
             f"p95 {lat['transfer_ms_p95']:.1f} ms")
 
 
-def run_live_evaluate(args, cfg: RegistratorConfig, edges: tuple[float, ...]) -> int:
-    """The ``evaluate --live`` verb (called by :func:`integer_ros.cli.evaluate.run_evaluate`)."""
+@dataclasses.dataclass(frozen=True)
+class LiveEvaluation:
+    """A live evaluation: its table row, latencies, answers and results folder."""
+
+    name: str
+    summary: dict
+    latency: dict[str, float]
+    sent: int
+    unanswered: int
+    timeouts: int
+    node_exit_code: int | None
+    out: Path
+
+
+def live_evaluate(opts: EvaluateOptions, cfg: RegistratorConfig) -> LiveEvaluation:
+    """The offline protocol's table through a live register node fed by the player.
+
+    Replays the single bag of ``opts`` and writes the config, the recorded poses,
+    ``pairs.csv``, ``summary.json`` and ``latency.json`` into a new folder under ``opts.out``.
+    """
+    from integer_ros.evaluation.metrics import summarize, write_outcomes_csv, write_summary_json
     from integer_ros.io.bag import read_gt_poses
-    from integer_ros.evaluation.metrics import format_table, summarize, write_outcomes_csv, write_summary_json
     from integer_ros.io.results import make_results_dir, save_config, save_json
 
-    bag = Path(args.bag)
-    gt_stamps, T_world = read_gt_poses(bag, topic=args.pose_topic)
+    if len(opts.bags) != 1:
+        raise ConfigError("--live replays one bag at a time")
+    bag = Path(opts.bags[0])
+    gt_stamps, T_world = read_gt_poses(bag, topic=opts.pose_topic)
     if len(gt_stamps) == 0:
-        raise BagError(f"{bag}: no ground truth on {args.pose_topic}; evaluate needs poses")
+        raise BagError(f"{bag}: no ground truth on {opts.pose_topic}; evaluate needs poses")
     node_cfg = node_config(cfg)
-    out = make_results_dir(args.out, "evaluate_live")
+    out = make_results_dir(opts.out, "evaluate_live")
     save_config(out, to_dict(node_cfg))
-    run = replay(bag, node_cfg, out, points_topic=args.points_topic,
-                 progress=not args.quiet)
+    run = replay(bag, node_cfg, out, points_topic=opts.points_topic, progress=opts.progress)
     write_results_bag(out / "poses", run)
-    edges = live_edges(tuple(edges))
+    edges = live_edges(tuple(opts.edges))
     thr = (cfg.ransac.distance_threshold if cfg.registration.method == "fpfh-ransac"
            else cfg.sc2pcr.inlier_threshold)
     outcomes = score_live(consecutive_pairs(run, gt_stamps, T_world, edges), run, thr)
     summary = summarize(outcomes, edges)
     method = run.diagnostics.get("method", cfg.registration.method)
     name = f"{method if method != 'learned' else 'learned+sc2pcr'} live"
-    print(format_table([(name, summary)]))
     lat = latency_summary(run)
-    print(format_latency(lat))
-    unanswered = len(run.sent) - len(run.answered())
-    if unanswered or run.timeouts:
-        print(f"{unanswered} of {len(run.sent)} scans got no answer ({run.timeouts} timeouts); "
-              "see register_node.log")
     write_outcomes_csv(out / "pairs.csv", outcomes)
     write_summary_json(out / "summary.json", summary,
                        {"bag": str(bag), "method": name, "mode": "live consecutive pairs",
                         "model_id": run.diagnostics.get("model_id", ""),
                         "node_exit_code": run.node_exit_code})
     save_json(out, "latency.json", lat)
-    print(f"results: {out}")
-    return 0 if run.node_exit_code == 0 else 1
+    return LiveEvaluation(name, summary, lat, len(run.sent), len(run.sent) - len(run.answered()),
+                          run.timeouts, run.node_exit_code, out)

@@ -14,25 +14,27 @@
    statistic, after a warm-up of ``--warmup`` of the scans) and
    :func:`~integer_ros.evaluation.soak_stats.problems` (lost scans, worker errors, unclean exit).
 
-Printed: the table, the summary, PASS/FAIL (exit 0 / 1); ``report.json`` in the results
-folder (and ``--json``) holds every sample. On the sample bag the register node's RSS
-settles over the first ~90 scans: judge runs of 1000+ scans (or raise ``--warmup``).
+The result: the table, the summary and PASS/FAIL as text (the verb prints them and exits
+0 / 1); ``report.json`` in the results folder (and ``--json``) holds every sample. On the
+sample bag the register node's RSS settles over the first ~90 scans: judge runs of 1000+
+scans (or raise ``--warmup``).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import struct
-import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from integer_ros.errors import IntegerRosError
 from integer_ros.ros.tools.harness import (READY_TIMEOUT_S, NodeProcess, Recorder, RosGraph, ros_environment,
                       wait_until)
 
+Progress = Callable[[str], None]
 SETTLE_S = 0.3  # lock-step: wait this long after an answer so the node is idle when sampled
 SAMPLE_BAG = Path(__file__).resolve().parents[3] / "bags" / "sample_hdl64"
 NS = 1_000_000_000
@@ -53,47 +55,33 @@ ADAPT_PRESET = {
 }
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("bag", nargs="?", default=None,
-                   help=f"rosbag2 folder or .mcap with PointCloud2 scans (default {SAMPLE_BAG})")
-    p.add_argument("--node", choices=("register", "adapt"), default="register")
-    p.add_argument("--scans", type=int, default=2000, help="scans to publish (bag looped)")
-    p.add_argument("--voxel", type=float, default=0.0,
-                   help="thin each scan to one point per voxel of this size (m); 0 keeps all")
-    p.add_argument("--max-points", type=int, default=0, help="then keep at most this many")
-    p.add_argument("--rate", type=float, default=0.0,
-                   help="scans per second; 0 = lock-step (register only; adapt default 10)")
-    p.add_argument("--sample-every", type=int, default=0, metavar="K",
-                   help="sample the node every K scans (default scans/100)")
-    p.add_argument("--warmup", type=float, default=0.1, help="share of the scans not judged")
-    p.add_argument("--max-growth", type=float, default=5.0, help="RSS growth limit in %%")
-    p.add_argument("--answer-timeout", type=float, default=60.0, metavar="S")
-    p.add_argument("--points-topic", default="/points")
-    p.add_argument("--config", help="the node's YAML (config/register.yaml or adapt.yaml form)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a node parameter, e.g. --set matching.num_samples=1000")
-    p.add_argument("--out", default="results", help="results root (a timestamped folder)")
-    p.add_argument("--json", help="also write the report here")
-    p.add_argument("--quiet", action="store_true", help="no line per sample while running")
+@dataclass(frozen=True)
+class SoakOptions:
+    """One soak (the ``soak`` verb's options; :mod:`integer_ros.cli.soak` checks them)."""
+
+    bag: Path = SAMPLE_BAG
+    node: str = "register"  # or "adapt"
+    scans: int = 2000  # scans to publish (bag looped)
+    voxel: float = 0.0  # thin each scan to one point per voxel (m); 0 keeps all
+    max_points: int = 0  # then keep at most this many (0: all)
+    rate: float = 0.0  # scans per second; 0 = lock-step (register only)
+    sample_every: int = 20  # sample the node every K scans
+    warmup: float = 0.1  # share of the scans not judged
+    max_growth: float = 5.0  # RSS growth limit in %
+    answer_timeout: float = 60.0  # s
+    points_topic: str = "/points"
+    config: Path | None = None  # the node's YAML
+    overrides: tuple[str, ...] = ()  # KEY=VALUE node parameters
+    progress: bool = False  # a line per sample on stderr while running
 
 
-def check_args(args: argparse.Namespace) -> None:
-    """Guard clauses before anything heavy is imported."""
-    if args.node == "adapt" and args.rate == 0:
-        args.rate = 10.0
-    bad = [msg for cond, msg in (
-        (args.scans < 1, "--scans must be >= 1"), (args.voxel < 0, "--voxel must be >= 0"),
-        (args.max_points < 0, "--max-points must be >= 0"), (args.rate < 0, "--rate must be >= 0"),
-        (args.sample_every < 0, "--sample-every must be >= 0"),
-        (not 0 <= args.warmup < 1, "--warmup must be in [0, 1)"),
-        (args.answer_timeout <= 0, "--answer-timeout must be > 0")) if cond]
-    args.bag = Path(args.bag) if args.bag else SAMPLE_BAG
-    bad += [f"{args.bag}: no such bag"] if not args.bag.exists() else []
-    bad += [f"--config {args.config}: no such file"] if args.config and not Path(
-        args.config).is_file() else []
-    if bad:
-        raise IntegerRosError("; ".join(bad))
-    args.sample_every = args.sample_every or max(1, args.scans // 100)
+@dataclass(frozen=True)
+class SoakResult:
+    """The soak's report (``report.json``), its printable summary and results folder."""
+
+    report: dict
+    text: str
+    out: Path
 
 
 def load_scans(bag: Path, topic: str, voxel: float, max_points: int
@@ -128,7 +116,7 @@ def with_stamp(raw: bytes, stamp_ns: int) -> bytes:
     return bytes(out)
 
 
-def node_params(args: argparse.Namespace, out: Path) -> dict:
+def node_params(opts: SoakOptions, out: Path) -> dict:
     """The node's config: defaults <- adapt preset <- --config <- the soak's needs <- --set.
 
     Needs: a reliable input; register: sequential, deaf to weight announcements; adapt: a
@@ -136,7 +124,7 @@ def node_params(args: argparse.Namespace, out: Path) -> dict:
     """
     from integer_ros.config import from_dict, merge, parse_override, read_yaml, to_dict, unflatten
 
-    if args.node == "register":
+    if opts.node == "register":
         from integer_ros.config import RegisterNodeConfig as schema
         base, needs = {}, {"node": {"qos": "reliable", "mode": "sequential",
                                     "watch_weights": False}}  # no foreign hot-swap mid-run
@@ -144,86 +132,91 @@ def node_params(args: argparse.Namespace, out: Path) -> dict:
         from integer_ros.train.adapt.core import AdaptNodeConfig as schema
         base, needs = ADAPT_PRESET, {"node": {"qos": "reliable", "weights_topic": WEIGHTS},
                                      "adapt": {"out_dir": str(out / "adapt_checkpoints")}}
-    data = merge(merge(base, read_yaml(args.config, args.node) if args.config else {}), needs)
-    for text in args.overrides:
+    data = merge(merge(base, read_yaml(opts.config, opts.node) if opts.config else {}), needs)
+    for text in opts.overrides:
         key, value = parse_override(text)
         data = merge(data, unflatten({key: value}))
     return to_dict(from_dict(schema, data))  # validated: ConfigError before the node starts
 
 
-def soak(args: argparse.Namespace, out: Path) -> dict:
-    """Run the soak (see the module docstring); the report as a dict."""
+def soak(opts: SoakOptions, out: Path, progress: Progress | None = None) -> tuple[str, dict]:
+    """Run the soak (see the module docstring); its printable summary and the report."""
     import yaml
 
     from integer_ros.evaluation.soak_stats import Limits, format_samples, format_verdict, judge, problems
 
-    params_file = out / f"{args.node}_params.yaml"
+    params_file = out / f"{opts.node}_params.yaml"
     params_file.write_text(yaml.safe_dump(
-        {args.node: {"ros__parameters": node_params(args, out)}}, sort_keys=False))
-    scans = load_scans(args.bag, args.points_topic, args.voxel, args.max_points)
-    warmup, lockstep = math.ceil(args.warmup * args.scans), args.rate == 0
+        {opts.node: {"ros__parameters": node_params(opts, out)}}, sort_keys=False))
+    scans = load_scans(opts.bag, opts.points_topic, opts.voxel, opts.max_points)
+    warmup, lockstep = math.ceil(opts.warmup * opts.scans), opts.rate == 0
     env = ros_environment()
-    graph, node = RosGraph(f"integer_ros_soak_{args.node}", env), None
+    graph, node = RosGraph(f"integer_ros_soak_{opts.node}", env), None
     try:
-        rec, pub = endpoints(graph.node, args, lockstep)
-        node = NodeProcess(params_file, out / f"{args.node}_node.log",
-                           ["-r", f"points:={args.points_topic}"], env, verb=args.node)
-        ready = (rec.outputs_matched if args.node == "register"
+        rec, pub = endpoints(graph.node, opts, lockstep)
+        node = NodeProcess(params_file, out / f"{opts.node}_node.log",
+                           ["-r", f"points:={opts.points_topic}"], env, verb=opts.node)
+        ready = (rec.outputs_matched if opts.node == "register"
                  else lambda: rec.diagnostics_count > 0)
         wait_until(lambda: pub.get_subscription_count() > 0 and ready(), READY_TIMEOUT_S,
-                   f"the {args.node} node to subscribe and report", node)
+                   f"the {opts.node} node to subscribe and report", node)
         time.sleep(0.5)  # let reliable endpoints finish matching both ways
-        samples, counts, wall = publish(args, rec, pub, node.proc.pid, scans, lockstep)
+        samples, counts, wall = publish(opts, rec, pub, node.proc.pid, scans, lockstep,
+                                        progress)
         counts["node_exit_code"], node = node.stop(), None
     finally:
         if node is not None:
             node.stop()
         graph.close()
-    limits = Limits(rss_pct=args.max_growth)
+    limits = Limits(rss_pct=opts.max_growth)
     verdict = judge(samples, warmup, limits)
-    reasons = verdict.reasons + problems(args.node, counts, lockstep)
-    print(format_samples(samples, warmup))
-    print(", ".join(f"{k} {v}" for k, v in counts.items()))
-    print(format_verdict(verdict, limits, reasons))
-    return {"node": args.node, "bag": str(args.bag), "scans": args.scans, "bag_scans":
-            len(scans[0]), "points_per_scan_median": scans[3], "voxel": args.voxel,
-            "max_points": args.max_points, "mode": "lock-step" if lockstep else
-            f"{args.rate:g} Hz", "sample_every": args.sample_every, "warmup_scans": warmup,
+    reasons = verdict.reasons + problems(opts.node, counts, lockstep)
+    text = "\n".join((format_samples(samples, warmup),
+                      ", ".join(f"{k} {v}" for k, v in counts.items()),
+                      format_verdict(verdict, limits, reasons)))
+    return text, {"node": opts.node, "bag": str(opts.bag), "scans": opts.scans, "bag_scans":
+            len(scans[0]), "points_per_scan_median": scans[3], "voxel": opts.voxel,
+            "max_points": opts.max_points, "mode": "lock-step" if lockstep else
+            f"{opts.rate:g} Hz", "sample_every": opts.sample_every, "warmup_scans": warmup,
             "wall_s": round(wall, 1), "counts": counts, "verdict": verdict.to_dict(),
             "passed": not reasons, "reasons": reasons, "samples": [vars(s) for s in samples],
             "results": str(out)}
 
 
-def endpoints(ros_node, args: argparse.Namespace, lockstep: bool):
+def endpoints(ros_node, opts: SoakOptions, lockstep: bool):
     """The Recorder of the node's answers and diagnostics, and the reliable scan publisher."""
     from sensor_msgs.msg import PointCloud2
 
     from integer_ros.ros.player import qos_profile
 
-    rec = Recorder(ros_node, node_name=args.node, lockstep=lockstep,
-                   points_topic=args.points_topic, timeout_s=args.answer_timeout, probe=False)
-    pub = ros_node.create_publisher(PointCloud2, args.points_topic, qos_profile("reliable", []))
+    rec = Recorder(ros_node, node_name=opts.node, lockstep=lockstep,
+                   points_topic=opts.points_topic, timeout_s=opts.answer_timeout, probe=False)
+    pub = ros_node.create_publisher(PointCloud2, opts.points_topic, qos_profile("reliable", []))
     return rec, pub
 
 
-def publish(args: argparse.Namespace, rec, pub, pid: int, scans, lockstep: bool):
-    """Publish ``args.scans`` scans, sampling ``pid``; (samples, counts, wall seconds)."""
+def publish(opts: SoakOptions, rec, pub, pid: int, scans, lockstep: bool,
+            progress: Progress | None = None):
+    """Publish ``opts.scans`` scans, sampling ``pid``; (samples, counts, wall seconds).
+
+    ``progress`` receives a line per sample.
+    """
     from integer_ros.evaluation.soak_stats import bounce, read_sample
 
     raws, stamp0, period, _ = scans
-    n, every = args.scans, args.sample_every
+    n, every = opts.scans, opts.sample_every
     samples, run, t0 = [], rec.run, time.monotonic()
 
     def sample(done: int) -> None:
         s = read_sample(pid, done, time.monotonic() - t0)
         samples.append(s)
-        if not args.quiet:
-            print(f"soak: {done}/{n} scans, RSS {s.rss_kb / 1024:.1f} MiB, threads {s.threads}"
-                  f", fds {s.fds}, answered {len(run.answered())}", file=sys.stderr, flush=True)
+        if progress is not None:
+            progress(f"soak: {done}/{n} scans, RSS {s.rss_kb / 1024:.1f} MiB, threads "
+                     f"{s.threads}, fds {s.fds}, answered {len(run.answered())}")
 
     for i in range(n):
         if lockstep and i:  # sampled between two scans: the node is idle
-            rec.wait_answer(run.sent[-1], args.answer_timeout)
+            rec.wait_answer(run.sent[-1], opts.answer_timeout)
         if i % every == 0:
             if lockstep and i:
                 time.sleep(SETTLE_S)  # the pose is out; odometry, path and frees follow it
@@ -233,18 +226,18 @@ def publish(args: argparse.Namespace, rec, pub, pid: int, scans, lockstep: bool)
         run.t_sent[stamp] = time.perf_counter()
         pub.publish(with_stamp(raws[bounce(len(raws), i)], stamp))
         if not lockstep:
-            time.sleep(max(0.0, t0 + (i + 1) / args.rate - time.monotonic()))
-    counts = finish(args, rec, n)
+            time.sleep(max(0.0, t0 + (i + 1) / opts.rate - time.monotonic()))
+    counts = finish(opts, rec, n)
     sample(n)
     return samples, counts, time.monotonic() - t0
 
 
-def finish(args: argparse.Namespace, rec, n: int) -> dict:
+def finish(opts: SoakOptions, rec, n: int) -> dict:
     """Wait for the last answers and fresh diagnostics; the counts of the run."""
     run = rec.run
-    if args.node == "register":
-        rec.wait_answer(run.sent[-1], args.answer_timeout)
-    deadline = time.monotonic() + max(args.answer_timeout, 10.0)
+    if opts.node == "register":
+        rec.wait_answer(run.sent[-1], opts.answer_timeout)
+    deadline = time.monotonic() + max(opts.answer_timeout, 10.0)
     while time.monotonic() < deadline:  # until the diagnostics have seen every scan
         seen = rec.diagnostics_count
         rec.wait_diagnostics(seen, 5.0)
@@ -253,36 +246,26 @@ def finish(args: argparse.Namespace, rec, n: int) -> dict:
     rec.wait_diagnostics(rec.diagnostics_count, 5.0)  # one more: counted after processing
     d = run.diagnostics
     keys = (("scans_received", "dropped_scans", "bad_messages", "registrations", "converged",
-             "not_converged", "worker_errors") if args.node == "register" else
+             "not_converged", "worker_errors") if opts.node == "register" else
             ("scans_received", "bad_messages", "steps", "checkpoints_written", "rejections",
              "announcements", "buffer_scans", "evicted_scans", "worker_errors"))
     counts = ({"sent": len(run.sent), "answered": len(run.answered()), "timeouts": run.timeouts}
-              if args.node == "register" else {"sent": len(run.sent)})
+              if opts.node == "register" else {"sent": len(run.sent)})
     return {**counts, **{k: int(d[k]) if str(d.get(k, "")).isdigit() else d.get(k, "?")
                          for k in keys}}
 
 
-def run_soak(args: argparse.Namespace) -> int:
-    """The ``soak`` verb."""
-    check_args(args)
-    node_params(args, Path(args.out))  # a ConfigError before a results folder exists
+def run_soak(opts: SoakOptions, out_root: Path, progress: Progress | None = None
+             ) -> SoakResult:
+    """A soak into a new results folder under ``out_root``; ``report.json`` written there.
+
+    ``opts`` are checked ones (:func:`integer_ros.cli.soak.options_from_args`); the node's
+    config is validated before the folder exists. ``progress`` receives a line per sample.
+    """
+    node_params(opts, Path(out_root))  # a ConfigError before a results folder exists
     from integer_ros.io.results import make_results_dir
 
-    out = make_results_dir(args.out, f"soak_{args.node}")
-    report = soak(args, out)
-    text = json.dumps(report, indent=2, default=float)
-    (out / "report.json").write_text(text)
-    if args.json:
-        Path(args.json).write_text(text)
-    print(f"results: {out}")
-    return 0 if report["passed"] else 1
-
-
-def add_verbs(sub) -> None:
-    p = sub.add_parser("soak", help="thousands of scans through a node: RSS, threads, fds",
-                       description="Publish N scans (a bag, looped) into the register or adapt "
-                                   "node and judge its resident memory, threads and open fds "
-                                   "after a warm-up (PASS: RSS growth < --max-growth percent, no "
-                                   "thread or fd growth).")
-    add_arguments(p)
-    p.set_defaults(func=run_soak)
+    out = make_results_dir(out_root, f"soak_{opts.node}")
+    text, report = soak(opts, out, progress)
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    return SoakResult(report, text, out)

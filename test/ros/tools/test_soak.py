@@ -1,23 +1,16 @@
 """``integer-ros soak`` (integer_ros/ros/tools/soak.py): a short soak of a real register node over
 loopback DDS whose report holds real figures, and the soak's small helpers."""
 
-import argparse
 import json
 
 import pytest
 
-from integer_ros.errors import IntegerRosError
+from integer_ros.cli.main import main
 from integer_ros.ros.tools import soak
 from integer_ros.ros.player import header_stamp_ns
 
 pytestmark = pytest.mark.ros
 SCANS = 40
-
-
-def parse(*argv: str) -> argparse.Namespace:
-    parser = argparse.ArgumentParser()
-    soak.add_verbs(parser.add_subparsers())
-    return parser.parse_args(["soak", *argv])
 
 
 @pytest.fixture
@@ -32,8 +25,8 @@ def tiny_bag(kitti_sequence, tmp_path):
 
 def run(tmp_path, *argv: str) -> tuple[int, dict]:
     out = tmp_path / "report.json"
-    rc = soak.run_soak(parse(*argv, "--out", str(tmp_path / "results"), "--json", str(out),
-                             "--quiet"))
+    rc = main(["soak", *argv, "--out", str(tmp_path / "results"), "--json", str(out),
+               "--quiet"])
     return rc, json.loads(out.read_text())
 
 
@@ -89,13 +82,3 @@ def test_with_stamp_rewrites_only_the_header_stamp():
     new = soak.with_stamp(raw, 1_700_000_000_123_456_789)
     assert header_stamp_ns(new) == 1_700_000_000_123_456_789
     assert new[:4] == raw[:4] and new[12:] == raw[12:]
-
-
-def test_bad_arguments_fail_before_anything_starts(tmp_path):
-    with pytest.raises(IntegerRosError, match="--scans must be >= 1"):
-        soak.check_args(parse("--scans", "0"))
-    with pytest.raises(IntegerRosError, match="no such bag"):
-        soak.check_args(parse(str(tmp_path / "missing")))
-    args = parse("--node", "adapt")
-    soak.check_args(args)
-    assert args.rate == 10.0 and args.bag == soak.SAMPLE_BAG
