@@ -107,3 +107,25 @@ def test_cli_help_is_fast_and_needs_no_torch():
                           text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["False", "False", "False"]
+
+
+VERB_HELP_CHECK = r"""
+import contextlib, io, sys
+from integer_ros.cli.main import build_parser
+
+parser = build_parser()
+verbs = sorted(parser._subparsers._group_actions[0].choices)
+for verb in verbs:
+    with contextlib.redirect_stdout(io.StringIO()) as text, contextlib.suppress(SystemExit):
+        build_parser().parse_args([verb, '--help'])
+    assert 'usage: integer-ros ' + verb in text.getvalue(), verb
+print(len(verbs), 'torch' in sys.modules, 'open3d' in sys.modules, 'rclpy' in sys.modules)
+"""
+
+
+def test_every_verb_help_needs_no_torch_or_rclpy():
+    proc = subprocess.run([sys.executable, "-c", VERB_HELP_CHECK], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    n, *loaded = proc.stdout.split()
+    assert int(n) >= 14 and loaded == ["False", "False", "False"]
