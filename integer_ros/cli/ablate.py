@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
         jobs=args.jobs, overrides=tuple(args.overrides), eval_bags=tuple(args.eval),
         eval_overrides=tuple(args.eval_set), max_pairs_per_bin=args.max_pairs_per_bin,
         tir_fraction=args.tir_fraction)
-    table = ablation.run_ablation(opts, log=lambda line: print(line, flush=True))
+    table = ablation.run_ablation(opts, report=lambda line: print(line, flush=True))
     if table is None:
         print("ablate: trained; no --eval bags, no table")
         return 0

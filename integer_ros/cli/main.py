@@ -12,7 +12,8 @@ import argparse
 import sys
 from typing import Sequence
 
-from integer_ros.cli import ablate, align, bench, convert, demo, evaluate, play, ros, sim, soak, train
+from integer_ros.cli import (ablate, align, bench, convert, demo, evaluate, play, ros, sim, soak,
+                             train)
 from integer_ros.errors import IntegerRosError
 from integer_ros.ros.tools import adapt_experiment
 

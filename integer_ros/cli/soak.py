@@ -55,7 +55,7 @@ def options_from_args(args: argparse.Namespace) -> SoakOptions:
         rate=rate, sample_every=args.sample_every or max(1, args.scans // 100),
         warmup=args.warmup, max_growth=args.max_growth, answer_timeout=args.answer_timeout,
         points_topic=args.points_topic, config=Path(args.config) if args.config else None,
-        overrides=tuple(args.overrides), progress=not args.quiet)
+        overrides=tuple(args.overrides))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     opts = options_from_args(args)
     from integer_ros.ros.tools.soak import run_soak
 
-    result = run_soak(opts, Path(args.out), _stderr if opts.progress else None)
+    result = run_soak(opts, Path(args.out), None if args.quiet else _stderr)
     print(result.text)
     if args.json:
         Path(args.json).write_text(json.dumps(result.report, indent=2, default=float))

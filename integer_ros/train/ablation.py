@@ -62,13 +62,13 @@ def _train_command(config: Path, out: Path, overrides: list[str]) -> list[str]:
 
 
 def run_variants(config: Path, names: list[str], teacher: Path, steps: int, out: Path,
-                 jobs: int, extra: list[str], log: Callable[[str], None] | None = None
+                 jobs: int, extra: list[str], report: Callable[[str], None] | None = None
                  ) -> dict[str, int]:
     """Train every variant (``jobs`` child processes at a time); returns exit codes.
 
-    ``log`` receives a line per run started and finished.
+    ``report`` receives a line per run started and finished.
     """
-    log = log or (lambda _line: None)
+    report = report or (lambda _line: None)
     env = dict(os.environ, OMP_NUM_THREADS="1", OMP_WAIT_POLICY="PASSIVE")
     pending, running, codes = list(names), {}, {}
     while pending or running:
@@ -78,7 +78,7 @@ def run_variants(config: Path, names: list[str], teacher: Path, steps: int, out:
             log = open(out / name / "train.out", "ab")  # noqa: SIM115 (closed below)
             cmd = _train_command(config, out / name,
                                  variant_overrides(name, teacher, steps) + extra)
-            log(f"ablate: training {name}: {' '.join(cmd[3:])}")
+            report(f"ablate: training {name}: {' '.join(cmd[3:])}")
             running[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                               env=env), log)
         for name, (proc, log) in list(running.items()):
@@ -86,7 +86,7 @@ def run_variants(config: Path, names: list[str], teacher: Path, steps: int, out:
                 log.close()
                 codes[name] = proc.returncode
                 del running[name]
-                log(f"ablate: {name} finished (exit {proc.returncode})")
+                report(f"ablate: {name} finished (exit {proc.returncode})")
         if running:
             time.sleep(2.0)
     return codes
@@ -133,11 +133,11 @@ class AblationOptions:
     tir_fraction: float = 0.2  # the "first epoch" of tIR, as a fraction of stage 2
 
 
-def run_ablation(opts: AblationOptions, log: Callable[[str], None] | None = None
+def run_ablation(opts: AblationOptions, report: Callable[[str], None] | None = None
                  ) -> str | None:
     """Train every variant, then score them on the evaluation bags.
 
-    Writes ``table3.txt`` and ``table3.json`` into ``opts.out``; ``log`` receives a line
+    Writes ``table3.txt`` and ``table3.json`` into ``opts.out``; ``report`` receives a line
     per training started and finished and per student scored.
 
     Returns:
@@ -152,7 +152,7 @@ def run_ablation(opts: AblationOptions, log: Callable[[str], None] | None = None
         raise ConfigError(f"ablate: --teacher {opts.teacher} is not a file")
     out = Path(opts.out)
     codes = run_variants(opts.config, names, opts.teacher, opts.steps, out, opts.jobs,
-                         list(opts.overrides), log)
+                         list(opts.overrides), report)
     failed = {n: c for n, c in codes.items() if c != 0}
     if failed:
         raise ConfigError(f"ablate: training failed for {failed}; see OUT/<variant>/train.out")
@@ -162,7 +162,7 @@ def run_ablation(opts: AblationOptions, log: Callable[[str], None] | None = None
 
     summaries = score_checkpoints({n: out / n / "student.pt" for n in names},
                                   list(opts.eval_bags), opts.max_pairs_per_bin,
-                                  list(opts.eval_overrides), report=log)
+                                  list(opts.eval_overrides), report=report)
     rows = [{"variant": n, "label": VARIANTS[n][0], "summary": summaries[n],
              "tir_first": first_tir(out / n / "log.csv", opts.tir_fraction)} for n in names]
     table = format_table3(rows)

@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Callable
 
 from integer_ros.errors import IntegerRosError
-from integer_ros.ros.tools.harness import (READY_TIMEOUT_S, NodeProcess, Recorder, RosGraph, ros_environment,
-                      wait_until)
+from integer_ros.ros.tools.harness import (READY_TIMEOUT_S, NodeProcess, Recorder, RosGraph,
+                                           ros_environment, wait_until)
 
 Progress = Callable[[str], None]
 SETTLE_S = 0.3  # lock-step: wait this long after an answer so the node is idle when sampled
@@ -72,7 +72,6 @@ class SoakOptions:
     points_topic: str = "/points"
     config: Path | None = None  # the node's YAML
     overrides: tuple[str, ...] = ()  # KEY=VALUE node parameters
-    progress: bool = False  # a line per sample on stderr while running
 
 
 @dataclass(frozen=True)
@@ -143,7 +142,8 @@ def soak(opts: SoakOptions, out: Path, progress: Progress | None = None) -> tupl
     """Run the soak (see the module docstring); its printable summary and the report."""
     import yaml
 
-    from integer_ros.evaluation.soak_stats import Limits, format_samples, format_verdict, judge, problems
+    from integer_ros.evaluation.soak_stats import (Limits, format_samples, format_verdict, judge,
+                                                   problems)
 
     params_file = out / f"{opts.node}_params.yaml"
     params_file.write_text(yaml.safe_dump(
@@ -174,13 +174,14 @@ def soak(opts: SoakOptions, out: Path, progress: Progress | None = None) -> tupl
     text = "\n".join((format_samples(samples, warmup),
                       ", ".join(f"{k} {v}" for k, v in counts.items()),
                       format_verdict(verdict, limits, reasons)))
-    return text, {"node": opts.node, "bag": str(opts.bag), "scans": opts.scans, "bag_scans":
-            len(scans[0]), "points_per_scan_median": scans[3], "voxel": opts.voxel,
-            "max_points": opts.max_points, "mode": "lock-step" if lockstep else
-            f"{opts.rate:g} Hz", "sample_every": opts.sample_every, "warmup_scans": warmup,
-            "wall_s": round(wall, 1), "counts": counts, "verdict": verdict.to_dict(),
-            "passed": not reasons, "reasons": reasons, "samples": [vars(s) for s in samples],
-            "results": str(out)}
+    report = {"node": opts.node, "bag": str(opts.bag), "scans": opts.scans, "bag_scans":
+              len(scans[0]), "points_per_scan_median": scans[3], "voxel": opts.voxel,
+              "max_points": opts.max_points, "mode": "lock-step" if lockstep else
+              f"{opts.rate:g} Hz", "sample_every": opts.sample_every, "warmup_scans": warmup,
+              "wall_s": round(wall, 1), "counts": counts, "verdict": verdict.to_dict(),
+              "passed": not reasons, "reasons": reasons,
+              "samples": [vars(s) for s in samples], "results": str(out)}
+    return text, report
 
 
 def endpoints(ros_node, opts: SoakOptions, lockstep: bool):
