@@ -25,6 +25,7 @@ import numpy as np
 
 from integer_ros.bench.common import (bench_registrator, consecutive, devices, frame_count, load_scans, resize,
                      resolve_source, sim_config, stats_ms, synchronize)
+from integer_ros.bench.options import BenchOptions
 
 METHODS = ("fpfh-ransac", "fpfh", "learned")  # rows named as evaluate --compare names them
 REAL_GAP = 8  # ~6 m between real KITTI frames
@@ -77,7 +78,7 @@ def bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
     return out
 
 
-def run(args) -> dict:
+def run(args: BenchOptions) -> dict:
     from integer_ros.evaluation.replay import ROW_NAMES
 
     clouds, picks, scans = pick_pairs(args.scan_source, getattr(args, "pairs", 3), args.points)

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from integer_ros.bench.options import BenchOptions
 from integer_ros.errors import IntegerRosError
 
 CONFIGS = {"smoke": "train_smoke.yaml", "kitti": "train_kitti.yaml"}
@@ -171,7 +172,7 @@ def format_ddp(rows: list[dict]) -> str:
 
 # ------------------------------------------------------------- `integer-ros bench` section
 
-def run(args) -> dict:
+def run(args: BenchOptions) -> dict:
     """``bench --sections ddp``: 1 and 2 processes, ``--ddp-configs``, ``--ddp-steps``."""
     configs = tuple(c.strip() for c in args.ddp_configs.split(",") if c.strip())
     device = "cuda" if args.ddp_device == "cuda" else "cpu"

@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from integer_ros.bench.common import BenchError
+from integer_ros.bench.options import BenchOptions
 
 TARGETS_MB = {"register": 1500.0, "adapt": 6000.0}
 DEFAULT_SCANS = 4  # fed to each node (at least 2: one pair); seconds on small scans
@@ -161,7 +162,7 @@ def run_adapt(graph, env, clouds, tmp: Path, overrides: list[str], steps: int) -
                 "worker_errors", 0)), "scans_received": int(diag.get("scans_received", 0))}
 
 
-def run(args) -> dict:
+def run(args: BenchOptions) -> dict:
     try:
         importlib.import_module("rclpy")
     except ImportError as err:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from integer_ros.bench.common import devices, parse_sizes, time_runs
+from integer_ros.bench.options import BenchOptions
 
 SIZES = (500, 1000, 2000, 4000, 8000)
 TARGETS_MS = {2000: 30.0, 8000: 150.0}
@@ -60,7 +61,7 @@ def bench_size(n: int, repeats: int, device: str, warmup: int = 1) -> dict:
             "stages_ms": stages}
 
 
-def run(args) -> dict:
+def run(args: BenchOptions) -> dict:
     sizes = parse_sizes(getattr(args, "correspondences", None), SIZES, "correspondences")
     devs = devices()
     rows = []

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from integer_ros.bench.common import bench_registrator, devices, load_scans, parse_sizes, resize, time_runs
+from integer_ros.bench.options import BenchOptions
 
 SIZES = (30_000, 60_000, 120_000, 250_000)
 
@@ -38,7 +39,7 @@ def bench_device(device: str, sizes: list[int], repeats: int, source: str) -> di
     return {"rows": out, "weights": weights, "scans": scans.source}
 
 
-def run(args) -> dict:
+def run(args: BenchOptions) -> dict:
     sizes = parse_sizes(getattr(args, "sizes", None), SIZES)
     per_dev = {dev: bench_device(dev, sizes, args.repeats, args.scan_source)
                for dev in devices()}

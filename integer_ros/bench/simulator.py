@@ -6,10 +6,12 @@ The scene build is excluded (timed apart); ``--scans`` scans per sensor
 
 from __future__ import annotations
 
+from integer_ros.bench.options import BenchOptions
+
 PRESETS = ("hdl64", "hdl32", "vlp16")
 
 
-def run(args) -> dict:
+def run(args: BenchOptions) -> dict:
     from integer_ros.sim import load_sim_config
     from integer_ros.sim.bench import bench_scan
 

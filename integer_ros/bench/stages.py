@@ -26,6 +26,7 @@ import numpy as np
 
 from integer_ros.bench.common import (bench_model, bench_registrator, consecutive, devices, frame_count,
                      load_scans, resize, stats_ms)
+from integer_ros.bench.options import BenchOptions
 
 STAGES = ("decode", "preprocess", "voxelise", "kernel maps", "backbone", "matching",
           "sc2pcr", "total")
@@ -143,7 +144,7 @@ def bench_device(device: str, repeats: int, points: int, source: str, warmup: in
             "num_samples": reg.cfg.matching.num_samples}
 
 
-def run(args) -> dict:
+def run(args: BenchOptions) -> dict:
     """The section's figures: one column per device (cuda only where available)."""
     per_dev = {dev: bench_device(dev, args.repeats, args.points, args.scan_source)
                for dev in devices()}

@@ -15,6 +15,7 @@ import time
 
 from integer_ros.bench.common import (bench_registrator, consecutive, frame_count, load_scans, resize,
                      stats_ms)
+from integer_ros.bench.options import BenchOptions
 
 CALLERS = ("main", "worker")
 
@@ -43,7 +44,7 @@ def _in_worker(fn):
     return out[0]
 
 
-def run(args) -> dict:
+def run(args: BenchOptions) -> dict:
     import torch
 
     saved = torch.get_num_threads()

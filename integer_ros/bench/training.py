@@ -18,6 +18,7 @@ import numpy as np
 
 from integer_ros.bench.common import (bench_model, consecutive, devices, frame_count, load_scans, repo_file,
                      resize, stats_ms)
+from integer_ros.bench.options import BenchOptions
 
 PAPER_FGCM_S = 0.75  # METHOD.md: one FGCM pass on a GPU
 MAX_PAIRS = 8  # distinct pairs; later steps reuse them
@@ -64,7 +65,7 @@ def bench_device(device: str, repeats: int, points: int, source: str, gap: int) 
             "fgc_num_samples": cfg.fgc.num_samples}
 
 
-def run(args) -> dict:
+def run(args: BenchOptions) -> dict:
     gap = getattr(args, "gap", 1)
     per_dev = {dev: bench_device(dev, args.repeats, args.points, args.scan_source, gap)
                for dev in devices()}
