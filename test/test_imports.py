@@ -1,5 +1,9 @@
-"""The package's import graph: no cycle (imports inside functions count too), and argparse
-only in integer_ros/cli/."""
+"""The package's import graph: no cycle, and argparse only in integer_ros/cli/.
+
+The graph holds every ``import`` statement, those inside functions too; modules loaded by
+name (``importlib.import_module``: the bench sections, the simulator's lazy names) are
+not in it.
+"""
 
 import ast
 from pathlib import Path
