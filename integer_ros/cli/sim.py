@@ -119,7 +119,8 @@ def run_realism(args: argparse.Namespace) -> int:
         print("realism: --max-scans must be > 0", file=sys.stderr)
         return 2
     out_dir = Path(args.out_dir) if args.out_dir else Path(args.sim_dir)
-    from integer_ros.sim.realism import format_rows, write_realism_report
+    from integer_ros.sim.realism import format_rows
+    from integer_ros.sim.realism_plot import write_realism_report
 
     try:
         rows = write_realism_report(args.sim_dir, real_dir, out_dir / "realism.png",
@@ -130,6 +131,17 @@ def run_realism(args: argparse.Namespace) -> int:
     print("\n".join(format_rows(rows)))
     print(f"wrote {out_dir / 'realism.png'} and {out_dir / 'realism.json'}")
     return 0
+
+
+def add_verbs(sub) -> None:
+    """Register ``simulate`` and ``realism`` on the ``integer-ros`` subparsers."""
+    p = sub.add_parser("simulate", help="write a simulated KITTI-format sequence",
+                       description="Ray-cast a procedural scene along a trajectory.")
+    add_simulate_arguments(p)
+    p.set_defaults(func=run_simulate)
+    p = sub.add_parser("realism", help="compare simulated and real scan statistics")
+    add_realism_arguments(p)
+    p.set_defaults(func=run_realism)
 
 
 def main(argv: list[str] | None = None) -> int:
