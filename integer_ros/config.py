@@ -104,7 +104,7 @@ class RansacConfig:
 class RegistrationConfig:
     """What the :class:`~integer_ros.registration.registrator.Registrator` does and when it converged."""
 
-    method: str = "learned"  # "learned" | "fpfh" | "fpfh-ransac"
+    method: str = "learned"  # "learned" | "fpfh" | "fpfh-ransac" | "auto" (auto.py)
     min_inliers: int = 50  # not given: below this a result is flagged not converged
     min_inlier_ratio: float = 0.0
     # not given: a scan whose normals leave a direction unconstrained (plane, corridor;
@@ -126,6 +126,14 @@ class RegistrationConfig:
     # inliers but little above-ground overlap. 0: off. Needs the overlap check, which runs
     # when yaw_priors_deg is set or this is > 0.
     pose_alternatives: int = 0
+    # method "auto" (registration/auto.py): a learned result is weak, and FPFH + SC2-PCR
+    # runs too, when it did not converge, has fewer inliers than auto_min_inliers or
+    # overlaps less above-ground structure than auto_min_overlap. Not given: a wrong
+    # pose still finds 30-80 inliers on road structure (yaw_priors.py); right HDL-64
+    # poses overlap 0.35-0.88 on val sim 07, wrong ones at most 0.28.
+    auto_min_inliers: int = 100
+    auto_min_overlap: float = 0.4
+    auto_switch_margin: float = 0.02  # FPFH's pose needs this much more overlap to win
 
 
 @dataclass
@@ -143,7 +151,8 @@ class RegistratorConfig:
 
 # --------------------------------------------------------------------------- helpers
 
-METHODS = ("learned", "fpfh", "fpfh-ransac")
+METHODS = ("learned", "fpfh", "fpfh-ransac", "auto")
+LEARNED_METHODS = ("learned", "auto")  # the methods that load weights
 MATCHING_MODES = ("one_way", "mutual", "topk")
 
 
@@ -346,6 +355,10 @@ def validate(cfg: Any) -> None:
                "registration: need 0 <= yaw_retry_below_overlap <= 1, yaw_switch_margin >= 0")
         _check(0 <= cfg.pose_alternatives <= 32,
                "registration.pose_alternatives must be in [0, 32]")
+        _check(cfg.auto_min_inliers >= 0 and 0.0 <= cfg.auto_min_overlap <= 1.0
+               and cfg.auto_switch_margin >= 0.0,
+               "registration: need auto_min_inliers >= 0, 0 <= auto_min_overlap <= 1, "
+               "auto_switch_margin >= 0")
 
 
 def resolve_device(name: str) -> "Any":

@@ -96,7 +96,8 @@ def score_checkpoints(checkpoints: dict[str, Path], bags: list[Path], max_pairs:
     return out
 
 
-ROW_NAMES = {"learned": "learned+sc2pcr", "fpfh": "fpfh+sc2pcr", "fpfh-ransac": "fpfh+ransac"}
+ROW_NAMES = {"learned": "learned+sc2pcr", "fpfh": "fpfh+sc2pcr", "fpfh-ransac": "fpfh+ransac",
+             "auto": "auto (learned, fpfh when weak)"}
 
 
 YAW = "+yaw"  # suffix of a learned row with the overlap checks (yaw_priors.py)
@@ -121,19 +122,19 @@ def parse_methods(text: str) -> list[tuple[str, str | None, bool]]:
             raise ConfigError(f"--compare: unknown method '{method}'; use "
                               f"{', '.join(ROW_NAMES)} (learned@WEIGHTS for a given checkpoint, "
                               f"learned{YAW} with yaw priors)")
-        if weights and method != "learned":
-            raise ConfigError(f"--compare: '{item}': only learned takes @WEIGHTS")
+        if weights and method not in ("learned", "auto"):
+            raise ConfigError(f"--compare: '{item}': only learned and auto take @WEIGHTS")
         entries.append((method, weights or None, yaw))
     return entries
 
 
 def row_name(requested: str, reg, weights: str | None = None, yaw: bool = False) -> str:
     """Table row name; says so when the learned path fell back to FPFH (no weights)."""
-    if requested == "learned" and reg.method != "learned":
+    if requested in ("learned", "auto") and reg.method not in ("learned", "auto"):
         return "fpfh+sc2pcr (no weights)"
     name = ROW_NAMES[requested] + (YAW if yaw else "")
     alternatives = reg.cfg.registration.pose_alternatives
-    if alternatives and reg.method == "learned":
+    if alternatives and reg.method in ("learned", "auto"):
         name += f"+alt{alternatives}"
     if weights:
         path = Path(weights)

@@ -12,9 +12,8 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+from integer_ros.config import METHODS
 from integer_ros.errors import IntegerRosError
-
-METHODS = ("learned", "fpfh", "fpfh-ransac")
 
 
 def _fail(msg: str) -> int:

@@ -10,8 +10,11 @@ Steps for one pair (each a small core module):
      overlaps little, SC2-PCR's distinct runner-up poses are scored too
      (``pose_alternatives``) and the source is turned by each configured yaw, described
      again and registered; the largest overlap wins (yaw_priors.py)
-  6. optional point-to-plane ICP (off: the paper's protocol has none)
-  7. converged = enough inliers on a scene that constrains every direction
+  6. method ``auto`` (auto.py): a weak learned result (pose-free score: inliers,
+     constraint ratio, above-ground overlap) also runs FPFH + SC2-PCR; the pose of
+     larger overlap is kept and ``path`` says which one won
+  7. optional point-to-plane ICP (off: the paper's protocol has none)
+  8. converged = enough inliers on a scene that constrains every direction
      (degeneracy.py); a failure is a result, never an exception.
 
 Scan descriptions (:class:`ScanFeatures`) are reusable: the node describes each scan once
@@ -27,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from integer_ros.config import RegistratorConfig, resolve_device
+from integer_ros.config import LEARNED_METHODS, RegistratorConfig, resolve_device
 from integer_ros.registration.preprocess import prepare_points
 
 
@@ -43,6 +46,9 @@ class ScanFeatures:
     model_id: str = ""
     timings_ms: dict[str, float] = field(default_factory=dict)
     constraint_ratio: float = 1.0  # see degeneracy.py; 0: the scene cannot fix a pose
+    # method auto: the FPFH description of the same scan, made when a pair needs it and
+    # kept, so a scan that is the target of one pair and the source of the next pays once
+    fallback: "ScanFeatures | None" = field(default=None, repr=False)
 
 
 @dataclass
@@ -61,6 +67,8 @@ class RegistrationResult:
     overlap: float = float("nan")  # above-ground overlap (overlap.py); computed with yaw priors
     alternative: int = 0  # 1.. when an SC2-PCR runner-up pose replaced the best one
     first_overlap: float = float("nan")  # overlap of the unchecked (first) pose
+    path: str = ""  # the path whose pose this is: "learned" or "fpfh" ("" : not auto)
+    fallback_overlap: float = float("nan")  # auto: overlap of the other path's pose
     # runner-up poses of this attempt (not serialised; registration.pose_alternatives)
     alternatives: list = field(default_factory=list, repr=False)
 
@@ -78,6 +86,8 @@ class RegistrationResult:
             "overlap": self.overlap,
             "alternative": self.alternative,
             "first_overlap": self.first_overlap,
+            "path": self.path,
+            "fallback_overlap": self.fallback_overlap,
         }
 
 
@@ -106,7 +116,7 @@ class Registrator:
         self.model_id = ""
         self.checkpoint_path: Path | None = None
         self.method = cfg.registration.method
-        if self.method == "learned":
+        if self.method in LEARNED_METHODS:
             from integer_ros.model.checkpoint import resolve_checkpoint
 
             path = resolve_checkpoint(cfg.model.checkpoint)
@@ -129,7 +139,7 @@ class Registrator:
         new_id = checkpoint_id(path)
         with self._lock:
             self.model, self.model_id, self.checkpoint_path = model, new_id, Path(path)
-            self.method = "learned"
+            self.method = "auto" if self.cfg.registration.method == "auto" else "learned"
         return new_id
 
     # ------------------------------------------------------------------ description
@@ -142,12 +152,13 @@ class Registrator:
         return self._describe_prepared(pts, {"preprocess": _ms(t0)})
 
     def _describe_prepared(self, pts: np.ndarray, timings: dict[str, float],
-                           constraint: float | None = None) -> ScanFeatures:
+                           constraint: float | None = None,
+                           classical: bool = False) -> ScanFeatures:
         c = self.cfg
         t0 = time.perf_counter()
         with self._lock:
             model, model_id, method = self.model, self.model_id, self.method
-        if method == "learned":
+        if method in LEARNED_METHODS and not classical:
             from integer_ros.model.backbone import extract_features
 
             kp, feats = extract_features(model, pts, c.data.voxel_size, self.device)
@@ -173,7 +184,7 @@ class Registrator:
     def is_current(self, scan: ScanFeatures) -> bool:
         """False when the scan was described with other weights than the loaded ones."""
         with self._lock:
-            if self.method == "learned":
+            if self.method in LEARNED_METHODS:
                 return scan.kind == "learned" and scan.model_id == self.model_id
             return scan.kind == "fpfh"
 
@@ -189,8 +200,55 @@ class Registrator:
         learned result whose above-ground overlap is below
         ``registration.yaw_retry_below_overlap`` is checked against SC2-PCR's distinct
         runner-up poses and retried with the source turned by each prior
-        (yaw_priors.py); the largest overlap wins.
+        (yaw_priors.py); the largest overlap wins.  With method ``auto`` a weak learned
+        result is compared with FPFH + SC2-PCR's (auto.py).
         """
+        if self.method == "auto" and source.kind == "learned":
+            return self._register_auto(source, target)
+        return self._register_checked(source, target)
+
+    def _register_auto(self, source: ScanFeatures, target: ScanFeatures) -> RegistrationResult:
+        """The learned result, or FPFH's where the learned one is weak and FPFH's overlaps
+        more (auto.py); both scored on the learned keypoints."""
+        from integer_ros.registration.auto import fpfh_wins, is_weak
+        from integer_ros.registration.overlap import overlap_scorer
+
+        r = self.cfg.registration
+        learned = self._register_checked(source, target)
+        learned.path = "learned"
+        t0 = time.perf_counter()
+        score = overlap_scorer(source.keypoints, target.keypoints,
+                               self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
+        if not learned.overlap == learned.overlap:  # NaN: the checks did not score it
+            learned.overlap = score(learned.T_target_source)
+        learned.timings_ms["auto_score"] = _ms(t0)
+        learned.timings_ms["total"] += learned.timings_ms["auto_score"]
+        if not is_weak(learned, r):
+            return learned
+        t0 = time.perf_counter()
+        fpfh = self._register_once(self._classical(source), self._classical(target))
+        fpfh.overlap = score(fpfh.T_target_source)
+        fpfh.path = "fpfh"
+        spent = learned.timings_ms["total"] + _ms(t0)
+        if fpfh_wins(learned, fpfh, r.auto_switch_margin):
+            best, other = fpfh, learned
+        else:
+            best, other = learned, fpfh
+        best.fallback_overlap = other.overlap
+        best.timings_ms = {**best.timings_ms, "auto_fallback": _ms(t0), "total": spent}
+        return best
+
+    def _classical(self, scan: ScanFeatures) -> ScanFeatures:
+        """The FPFH description of a described scan (made once, kept on the scan)."""
+        if scan.fallback is None:
+            scan.fallback = self._describe_prepared(scan.points, {},
+                                                    constraint=scan.constraint_ratio,
+                                                    classical=True)
+        return scan.fallback
+
+    def _register_checked(self, source: ScanFeatures,
+                          target: ScanFeatures) -> RegistrationResult:
+        """One path's registration with its overlap checks (yaw priors, runner-ups)."""
         r = self.cfg.registration
         checked = (r.yaw_priors_deg or r.pose_alternatives) and source.kind == "learned"
         result = self._register_once(source, target, r.pose_alternatives if checked else 0)

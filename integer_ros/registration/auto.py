@@ -1,0 +1,31 @@
+"""``registration.method: auto``: the learned path, and the classical one when it is weak.
+
+The learned student registers first.  Its result is judged without any pose: enough
+SC2-PCR inliers (``auto_min_inliers``), a scene that constrains every direction
+(``min_constraint_ratio``, degeneracy.py, inside ``converged``) and enough above-ground
+overlap (``auto_min_overlap``, overlap.py).  Only a weak result also runs FPFH + SC2-PCR;
+both poses are then scored by the same above-ground overlap on the same keypoints and
+the FPFH pose replaces the learned one only with ``auto_switch_margin`` more overlap (or
+an equal overlap when only FPFH converged).  So a confident learned pair costs one
+overlap score more than ``learned``, and a weak one the FPFH description and matching.
+
+Pure numpy; the Registrator supplies the results and the score.
+"""
+
+from __future__ import annotations
+
+from integer_ros.config import RegistrationConfig
+
+
+def is_weak(result, cfg: RegistrationConfig) -> bool:
+    """Whether a learned result needs the FPFH path too (``result.overlap`` is set)."""
+    return (not result.converged or result.num_inliers < cfg.auto_min_inliers
+            or not result.overlap >= cfg.auto_min_overlap)  # NaN overlap: weak
+
+
+def fpfh_wins(learned, fpfh, margin: float) -> bool:
+    """Whether the FPFH result replaces the learned one (both ``overlap`` set)."""
+    if fpfh.overlap > learned.overlap + margin:
+        return True
+    tie = abs(fpfh.overlap - learned.overlap) <= margin
+    return tie and fpfh.converged and not learned.converged
