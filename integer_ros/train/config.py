@@ -157,25 +157,34 @@ class TeacherStudentConfig:
     # not given: the student starts as a copy of the STI teacher ("teacher"); "random"
     # starts it from scratch, and with EMA the teacher then forgets STI within ~100 steps.
     student_init: str = "teacher"
-    # Not in the paper: the student's source scan is turned about the sensor's z axis by
-    # a yaw drawn uniformly from [-student_yaw_deg, student_yaw_deg] per pair; the teacher
-    # labels the unturned pair and its labels follow the turn (step.py).  Consecutive
-    # real pairs rarely differ by more than a few degrees, so without it the student never
-    # learns the 40-75 deg turns of intersection pairs, where FPFH wins (session-3 Table 1:
-    # every [5,20) m miss had a true rotation of 42-75 deg).  0 = off (bit-identical).
-    # Tried in session 4 and not shipped: 900 more stage-2 steps from the shipped student
-    # at 90 deg (seed 1, lr 3e-4, pairs.ramp_steps 100) fixed 3 pairs turned by 65-83 deg
-    # but lost 7 mid-range pairs (rotation errors 5-18 deg) -> Table 1 mRR 55.3 vs 58.7,
-    # the [5,20) bins unchanged; validation (sim 06) 52.5 at its best snapshot vs 60.0.
-    student_yaw_deg: float = 0.0
 
     def __post_init__(self) -> None:
         _check(self.steps >= 0, "teacher_student.steps must be >= 0")
-        _check(0 <= self.student_yaw_deg <= 180,
-               "teacher_student.student_yaw_deg must be in [0, 180]")
         _check(0 <= self.ema_momentum < 1, "teacher_student.ema_momentum must be in [0, 1)")
         _check(self.student_init in STUDENT_INITS, f"teacher_student.student_init "
                f"'{self.student_init}': use one of {', '.join(STUDENT_INITS)}")
+
+
+@dataclass
+class RotationConfig:
+    """Rotation augmentation (train/turn.py; not in the paper): each scan of a pair turned
+    on its own, the labels' pose following as ``R_t T R_s^-1``.
+
+    Consecutive real pairs rarely turn by more than a few degrees, so a student trained on
+    them alone fails on the 40-90 deg turns of far pairs, hand-held sensors and loop
+    closures, where rotation-invariant FPFH wins.  Not given: the full circle of yaw and
+    the few degrees of roll/pitch of a car or a hand-held sensor.  Off (0, 0): stage 1 and
+    stage 2 are bit-identical to a run without this section.
+    """
+
+    yaw_deg: float = 0.0  # yaw drawn from [-yaw_deg, yaw_deg] per scan; 180: full circle
+    tilt_deg: float = 0.0  # tilt about a random horizontal axis, drawn from [0, tilt_deg]
+    sti: bool = True  # turn the fragments of stage 1
+    teacher_student: bool = True  # turn the student's scans of stage 2
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.yaw_deg <= 180, "rotation.yaw_deg must be in [0, 180]")
+        _check(0 <= self.tilt_deg <= 30, "rotation.tilt_deg must be in [0, 30]")
 
 
 @dataclass
@@ -325,6 +334,7 @@ class TrainConfig:
     pairs: PairsConfig = field(default_factory=PairsConfig)
     sti: STIConfig = field(default_factory=STIConfig)
     teacher_student: TeacherStudentConfig = field(default_factory=TeacherStudentConfig)
+    rotation: RotationConfig = field(default_factory=RotationConfig)
     loss: RegLossConfig = field(default_factory=RegLossConfig)
     fgc: FGCConfig = field(default_factory=FGCConfig)
     pbsa: PBSAConfig = field(default_factory=PBSAConfig)

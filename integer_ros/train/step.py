@@ -10,7 +10,7 @@ and the learning-rate schedule; ``step(pairs)`` runs for one mini-batch of real 
   4. labels: n_c dense pairs (C+ subsampled / topped up by NN under T) and the sparse
      views' pairs C^ (NN under T within 2 m);
   5. the student learns with ABCont on the dense view + lambda_1 x on the sparse (MDS),
-     its source optionally turned by a random yaw (turn.py);
+     each of its scans optionally turned on its own (``rotation``, turn.py);
   6. the teacher follows the student by EMA.
 
 Randomness is a pure function of ``(seed, step)``, so a resumed run repeats an
@@ -30,7 +30,6 @@ import torch
 from torch import nn
 
 from integer_ros.config import ModelConfig, resolve_device
-from integer_ros.geometry import transform_points
 from integer_ros.registration.preprocess import voxel_downsample
 from integer_ros.train import distributed, motion_gate, turn
 from integer_ros.train.config import TrainConfig
@@ -214,33 +213,24 @@ class TeacherStudentStep(Optimised):
     def _student_update(self, dense, kps, labels, results, gens) -> dict:
         """The student's loss: ABCont on the dense views + lambda_1 ABCont on the sparse.
 
-        With ``student_yaw_deg`` the student's source views are turned (turn.py); its
-        labels and pose follow the turn."""
-        from integer_ros.model.backbone import forward_points
-
+        With ``rotation`` each of the student's scans is turned on its own (turn.py); its
+        labels and pose follow the turn exactly."""
         c, dev = self.cfg, self.device
         n = len(dense)
-        turns = [turn.draw_turn(g, c.teacher_student.student_yaw_deg) for g in gens]
-        clouds = [x for d, T in zip(dense, turns)
-                  for x in (d[0] if T is None else transform_points(T, d[0]), d[1])]
-        if c.mds.enabled:
-            clouds += [voxel_downsample(x, c.mds.voxel_size)[0] for x in clouds[:2 * n]]
-        self.student.train()
-        outs = forward_points(self.student, clouds, c.data.voxel_size, dev)
-        if any(len(outs[i][0]) != len(kps[i]) for i in range(2 * n)
-               if i % 2 or turns[i // 2] is None):
-            raise RuntimeError("student and teacher voxelised a cloud differently")
+        turns = [turn.draw_pair(g, c.rotation) if c.rotation.teacher_student else None
+                 for g in gens]
+        outs, rows = self._student_forward(dense, kps, turns)
         total, reg_sum, corr_sum, sparse_sum, n_sparse = 0.0, 0.0, 0.0, 0.0, 0
         for k, res in enumerate(results):
             f_p, f_q = outs[2 * k][1], outs[2 * k + 1][1]
-            kp_p, lab_k, T_turn = kps[2 * k], labels[k], turns[k]
-            if T_turn is not None:  # the student's own points of the turned source
+            kp_p, kp_q, lab_k = kps[2 * k], kps[2 * k + 1], labels[k]
+            if turns[k] is not None:  # the student's own points of the turned scans
                 kp_p = torch.from_numpy(outs[2 * k][0]).to(dev)
-                lab_k = turn.follow_labels(labels[k], kps[2 * k], kp_p, T_turn,
-                                           c.data.voxel_size * 3 ** 0.5)
-                res = replace(res, T_target_source=turn.turned_pose(res.T_target_source,
-                                                                    T_turn))
-            reg, corr = self._abcont(f_p, f_q, kp_p, kps[2 * k + 1], lab_k, res, gens[k])
+                kp_q = torch.from_numpy(outs[2 * k + 1][0]).to(dev)
+                lab_k = turn.follow_labels(labels[k], rows[2 * k], rows[2 * k + 1])
+                res = replace(res, T_target_source=turn.rotated_pose(res.T_target_source,
+                                                                     *turns[k]))
+            reg, corr = self._abcont(f_p, f_q, kp_p, kp_q, lab_k, res, gens[k])
             term = reg + c.abcont.lambda_corr * corr
             reg_sum, corr_sum = reg_sum + float(reg.detach()), corr_sum + float(corr.detach())
             if c.mds.enabled:
@@ -256,6 +246,28 @@ class TeacherStudentStep(Optimised):
         return {"loss": total / n, "reg": reg_sum / n, "corr": corr_sum / n,
                 "sparse": sparse_sum / n if c.mds.enabled else NAN,
                 "num_sparse": n_sparse / n if c.mds.enabled else NAN}
+
+    def _student_forward(self, dense, kps, turns):
+        """The student's features of every view, and per dense view of a turned pair the
+        student row of each teacher keypoint (turn.teacher_rows; None when unturned)."""
+        from integer_ros.model.backbone import forward_voxels
+        from integer_ros.model.sparse.tensor import from_points
+
+        c, n = self.cfg, len(dense)
+        clouds = []
+        for d, kp_pair, T in zip(dense, zip(kps[0::2], kps[1::2]), turns):
+            clouds += list(d) if T is None else [
+                turn.student_cloud(kp.cpu().numpy(), x, R) for kp, x, R in zip(kp_pair, d, T)]
+        if c.mds.enabled:
+            clouds += [voxel_downsample(x, c.mds.voxel_size)[0] for x in clouds[:2 * n]]
+        self.student.train()
+        batch = from_points(clouds, c.data.voxel_size, self.device, self.student.in_channels)
+        outs = forward_voxels(self.student, batch)
+        if any(len(outs[i][0]) != len(kps[i]) for i in range(2 * n) if turns[i // 2] is None):
+            raise RuntimeError("student and teacher voxelised a cloud differently")
+        rows = [None if turns[i // 2] is None
+                else turn.teacher_rows(batch.point_index[i], len(kps[i])) for i in range(2 * n)]
+        return outs, rows
 
     def _abcont(self, f_p, f_q, kp_p, kp_q, labels, res: FGCResult, gen):
         """(L_reg, L_corr) of one view; L_corr is 0 when ABCont is off or has no anchors."""

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from integer_ros.geometry import make_transform, rotation_about_axis, transform_points, yaw_rotation
-from integer_ros.train import distributed
+from integer_ros.train import distributed, turn
 from integer_ros.train.config import STIConfig, TrainConfig
 from integer_ros.train.losses import hardest_contrastive, positives_from_transform
 from integer_ros.train.optim import Optimised, StepStats, prepare
@@ -139,7 +139,7 @@ class TeacherInitStep(Optimised):
         c, dev = self.cfg, self.device
         # one stream for the batch; DDP: one per scan of the global batch
         rngs, gens = distributed.step_streams(c.seed, STI_STREAM, self.step_count, len(scans))
-        frags = [make_fragment_pair(prepare(s, c, r), c.sti, r) for s, r in zip(scans, rngs)]
+        frags = [self._fragments(s, r) for s, r in zip(scans, rngs)]
         self.model.train()
         outs = forward_points(self.model, [x for f in frags for x in (f.source, f.target)],
                               c.data.voxel_size, dev)
@@ -162,6 +162,13 @@ class TeacherInitStep(Optimised):
         stats = distributed.reduce_stats(stats)  # DDP: the global batch's statistics
         self.step_count += 1
         return stats
+
+    def _fragments(self, scan: np.ndarray, rng: np.random.Generator) -> FragmentPair:
+        """One scan's fragment pair, each fragment turned on its own with ``rotation``."""
+        c = self.cfg
+        frag = make_fragment_pair(prepare(scan, c, rng), c.sti, rng)
+        turns = turn.draw_pair(rng, c.rotation) if c.rotation.sti else None
+        return frag if turns is None else turn.rotate_fragments(frag, *turns)
 
     def _apply(self, model: nn.Module, loss: torch.Tensor) -> float:
         if distributed.active():  # DDP: gradients and BN statistics averaged over ranks
