@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from integer_ros.errors import IntegerRosError
+from integer_ros.sim.config import SENSOR_PRESETS
 
 _TRAJ = re.compile(r"^(kitti:(\d{1,2})|procedural)$")
 
@@ -26,7 +27,7 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectory", metavar="kitti:NN|procedural",
                         help="drive a real KITTI trajectory or a procedural road")
     parser.add_argument("--frames", type=int, help="number of scans (per sequence)")
-    parser.add_argument("--sensor", choices=("hdl64", "hdl32", "vlp16", "custom"))
+    parser.add_argument("--sensor", choices=SENSOR_PRESETS)
     parser.add_argument("--seed", type=int, help="seed of scene, noise and procedural drive")
     parser.add_argument("--split", action="store_true",
                         help="write the whole train/val/test split under OUT_DIR/sequences")

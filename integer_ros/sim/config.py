@@ -17,8 +17,8 @@ from pathlib import Path
 from integer_ros.config import load_config
 from integer_ros.errors import ConfigError
 
-SENSOR_PRESETS = ("hdl64", "hdl32", "vlp16", "custom")
-TRAJECTORY_SOURCES = ("kitti", "procedural")
+SENSOR_PRESETS = ("hdl64", "hdl32", "vlp16", "os128", "wide90", "custom")
+TRAJECTORY_SOURCES = ("kitti", "procedural", "wander")
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -54,6 +54,9 @@ class SceneConfig:
     second_row: bool = True  # buildings behind the first row fill the far background
     moving_cars: int = 3  # moving vehicles on the road, per sequence
     pedestrians: int = 4  # walking people on the sidewalks, per sequence
+    # small objects (crates, bins, bollards, benches, boulders) per metre of street and
+    # side, on the sidewalk and the first metres behind it; 0: none (an open road)
+    clutter_density: float = 0.0
 
     def __post_init__(self) -> None:
         _check(self.corridor > 10, "scene.corridor must be > 10 m")
@@ -75,6 +78,7 @@ class SceneConfig:
         _check(0 <= self.parked_car_prob <= 1, "scene.parked_car_prob must be in [0, 1]")
         _check(self.moving_cars >= 0 and self.pedestrians >= 0,
                "scene.moving_cars and pedestrians must be >= 0")
+        _check(0 <= self.clutter_density <= 5, "scene.clutter_density must be in [0, 5]")
 
 
 @dataclass
@@ -123,9 +127,15 @@ class SensorConfig:
 
 @dataclass
 class TrajectoryConfig:
-    """Where the sensor drives: a real KITTI trajectory or a procedural road."""
+    """Where the sensor goes: a real KITTI trajectory, a procedural road or a wander.
 
-    source: str = "kitti"  # kitti | procedural
+    ``wander`` is a hand-held sensor or a small robot (trajectory.py): walks of a few
+    seconds, then turns of up to ``max_turn_deg`` at ``turn_rate_deg`` per second (moving
+    on at ``turn_speed_ratio`` of the speed; 0 turns on the spot), with a fast heading
+    sway, roll/pitch sway and a vertical bob.
+    """
+
+    source: str = "kitti"  # kitti | procedural | wander
     sequence: int = 0  # kitti: which ground-truth trajectory (00-10)
     poses_dir: str = ""  # "": $INTEGER_ROS_KITTI_POSES or <repo>/../shared/data/kitti_gt_poses
     start: int = 0  # kitti: first frame of the real trajectory
@@ -136,11 +146,17 @@ class TrajectoryConfig:
     turn_every: float = 120.0  # procedural: mean distance between turns (m)
     max_turn_deg: float = 90.0  # procedural: largest heading change of one turn
     hill_amplitude: float = 1.5  # procedural: road height variation (m)
-    roll_deg: float = 0.5  # procedural: vehicle roll/pitch wobble amplitude
+    roll_deg: float = 0.5  # procedural / wander: roll/pitch wobble amplitude
+    # wander only (procedural: turn_every and max_turn_deg shape the road)
+    walk_time: float = 4.0  # mean seconds between turns
+    turn_rate_deg: float = 60.0  # heading rate of a turn (deg/s)
+    turn_speed_ratio: float = 0.5  # speed during a turn / speed (0: turn on the spot)
+    sway_yaw_deg: float = 0.0  # hand-held heading sway amplitude (~0.5-1 Hz)
+    bob: float = 0.0  # vertical bob amplitude (m) at the gait's ~2 Hz
 
     def __post_init__(self) -> None:
         _check(self.source in TRAJECTORY_SOURCES,
-               f"trajectory.source '{self.source}': use kitti or procedural")
+               f"trajectory.source '{self.source}': use kitti, procedural or wander")
         _check(0 <= self.sequence <= 99, "trajectory.sequence must be in 0..99")
         _check(self.start >= 0 and self.frames > 0 and self.stride > 0,
                "trajectory: need start >= 0, frames > 0, stride > 0")
@@ -149,6 +165,11 @@ class TrajectoryConfig:
         _check(0 <= self.max_turn_deg <= 150, "trajectory.max_turn_deg must be in [0, 150]")
         _check(self.hill_amplitude >= 0 and self.roll_deg >= 0,
                "trajectory: hill_amplitude and roll_deg must be >= 0")
+        _check(self.walk_time > 0 and self.turn_rate_deg > 0
+               and 0 <= self.turn_speed_ratio <= 1,
+               "trajectory: need walk_time > 0, turn_rate_deg > 0, 0 <= turn_speed_ratio <= 1")
+        _check(self.sway_yaw_deg >= 0 and self.bob >= 0,
+               "trajectory: sway_yaw_deg and bob must be >= 0")
 
 
 @dataclass

@@ -14,7 +14,8 @@ from integer_ros.sim.centerline import Centerline
 from integer_ros.sim.config import SceneConfig
 from integer_ros.sim.ground import GroundModel
 from integer_ros.sim.meshes import MeshBuilder
-from integer_ros.sim.objects import CAR_SIZES, Site, building, bush, car, fence, pole, tree
+from integer_ros.sim.objects import (CAR_SIZES, Site, building, bush, car, clutter_object, fence,
+                                     pole, tree)
 
 
 class Layout:
@@ -65,6 +66,8 @@ class Layout:
                 site, length)
             s += length
         self._curbside(side)
+        if cfg.clutter_density > 0:  # no draw at 0: open-road scenes stay as they were
+            self._clutter(side)
 
     def _building_lot(self, site: Site, length: float) -> None:
         cfg, rng, edge = self.cfg, self.rng, self.ground.road_edge
@@ -179,8 +182,22 @@ class Layout:
             if parking and rng.random() < cfg.parked_car_prob:
                 site = self.site(s + size[0] / 2, side)
                 v = g.road_half - size[1] / 2 - rng.uniform(0.1, 0.4)
-                if self.clear(site, np.array([-size[0] / 2, size[0] / 2]), np.array([v, v]),
+                # a lane too narrow for a car beside the driven path holds none
+                if v - size[1] / 2 > 1.0 and self.clear(site, np.array([-size[0] / 2, size[0] / 2]), np.array([v, v]),
                               v - 0.3):
                     z = float(self.line.points[self.line.index_at(s), 2])
                     car(self.b, site.xy(0.0, v)[0], site.yaw + rng.normal(0, 0.03), z, size)
             s += size[0] + rng.uniform(0.6, 2.5)
+
+    # ------------------------------------------------------------------ clutter
+    def _clutter(self, side: int) -> None:
+        """Small objects on the sidewalk and the first metres behind it: crates, bins,
+        bollards, benches and boulders, ``clutter_density`` per metre (Poisson)."""
+        cfg, rng, g = self.cfg, self.rng, self.ground
+        s = rng.exponential(1.0 / cfg.clutter_density)
+        while s < self.line.length:
+            site = self.site(s, side)
+            v = g.road_half + rng.uniform(0.3, g.sidewalk + 4.0)
+            if self.clear(site, np.array([0.0]), np.array([v]), g.road_half + 0.2):
+                clutter_object(self.b, site, 0.0, v, self.z_at(site, 0.0, v), rng)
+            s += rng.exponential(1.0 / cfg.clutter_density)

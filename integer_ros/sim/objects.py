@@ -189,3 +189,26 @@ def fence(b: MeshBuilder, site: Site, u0: float, u1: float, v: float, z: float,
     else:
         b.box(site.at((u0 + u1) / 2, v + 0.4, z - 0.2),
               (length, rng.uniform(0.6, 1.2), rng.uniform(1.0, 2.2)), site.yaw, "foliage")
+
+
+def clutter_object(b: MeshBuilder, site: Site, u: float, v: float, z: float,
+                   rng: np.random.Generator) -> None:
+    """One small object at (u, v): a crate, a bin, a bollard, a bench or a boulder."""
+    kind = rng.choice(5, p=[0.3, 0.2, 0.2, 0.15, 0.15])
+    yaw = rng.uniform(0, np.pi)
+    if kind == 0:  # crate / box / cabinet
+        size = (rng.uniform(0.4, 1.4), rng.uniform(0.4, 1.2), rng.uniform(0.4, 1.5))
+        b.box(site.at(u, v, z), size, yaw, "concrete" if rng.random() < 0.5 else "metal",
+              rng.uniform(0.6, 1.4))
+    elif kind == 1:  # bin
+        b.cylinder(site.at(u, v, z), rng.uniform(0.25, 0.45), rng.uniform(0.8, 1.2), "metal")
+    elif kind == 2:  # bollard
+        b.cylinder(site.at(u, v, z), rng.uniform(0.06, 0.15), rng.uniform(0.7, 1.1), "metal")
+    elif kind == 3:  # bench: seat and back
+        length = rng.uniform(1.4, 2.2)
+        b.box(site.at(u, v, z + 0.4), (length, 0.45, 0.06), site.yaw, "fence")
+        b.box(site.at(u, v + 0.2, z + 0.45), (length, 0.06, 0.45), site.yaw, "fence")
+    else:  # boulder / planter
+        r = rng.uniform(0.3, 0.8)
+        b.blob(np.r_[site.xy(u, v)[0], z + 0.5 * r], np.array([r, r, 0.7 * r]), rng,
+               "concrete")

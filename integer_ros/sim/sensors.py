@@ -31,6 +31,10 @@ _PRESETS = {
     "hdl64": (hdl64_elevations, 2083, 120.0),
     "hdl32": (lambda: np.linspace(10.67, -30.67, 32), 1080, 100.0),
     "vlp16": (lambda: np.linspace(15.0, -15.0, 16), 1800, 100.0),
+    # a 128-beam spinning sensor (Ouster OS1-128 layout: uniform +-22.5 deg, 1024 x 10 Hz)
+    "os128": (lambda: np.linspace(22.5, -22.5, 128), 1024, 120.0),
+    # a wide vertical field of view, short range (Ouster OS0-128 layout: uniform +-45 deg)
+    "wide90": (lambda: np.linspace(45.0, -45.0, 128), 1024, 40.0),
 }
 
 

@@ -135,13 +135,72 @@ def procedural_trajectory(cfg: TrajectoryConfig, mount_height: float, margin: fl
     return Trajectory(poses=poses, times=t, path=path)
 
 
+def _wander_heading(cfg: TrajectoryConfig, t: np.ndarray, rng: np.random.Generator
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Heading (rad) and speed factor on the time grid ``t``: walks of exponential length
+    (mean ``walk_time``, at least 1 s), then turns of 20..max_turn_deg either way at
+    ``turn_rate_deg`` per second, moving at ``turn_speed_ratio`` of the speed."""
+    rate = np.zeros_like(t)
+    factor = np.ones_like(t)
+    pos = rng.uniform(0.0, cfg.walk_time)
+    while pos < t[-1]:
+        angle = rng.uniform(20.0, max(20.0, cfg.max_turn_deg)) * rng.choice([-1, 1])
+        span = abs(angle) / cfg.turn_rate_deg
+        turning = (t >= pos) & (t < pos + span)
+        rate[turning] = np.radians(np.sign(angle) * cfg.turn_rate_deg)
+        factor[turning] = cfg.turn_speed_ratio
+        pos += span + max(1.0, rng.exponential(cfg.walk_time))
+    dt = np.diff(t, prepend=t[0])
+    return np.cumsum(rate * dt), factor
+
+
+def wander_trajectory(cfg: TrajectoryConfig, mount_height: float, margin: float,
+                      seed: int) -> Trajectory:
+    """A hand-held sensor or a small robot: walks and sharp turns (see TrajectoryConfig),
+    heading sway, roll/pitch sway and a gait bob; the path runs straight on by ``margin``
+    before the first and after the last scan, so the scene lines it all."""
+    rng = np.random.default_rng([seed, 8])
+    dt = 0.02  # s: a fine grid, scans are sampled from it
+    duration = (cfg.frames - 1) / cfg.rate_hz
+    t = np.arange(0.0, duration + 2 * dt, dt)
+    heading, factor = _wander_heading(cfg, t, rng)
+    speed = cfg.speed * factor * (1.0 + 0.1 * np.sin(2 * np.pi * t / rng.uniform(5, 12)))
+    xy = np.cumsum(np.stack([np.cos(heading), np.sin(heading)], 1) * (speed * dt)[:, None], 0)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    wave, phase = rng.uniform(60.0, 200.0), rng.uniform(0, 2 * np.pi)
+    ground_z = 0.5 * cfg.hill_amplitude * np.sin(2 * np.pi * s / wave + phase)
+    ts = np.arange(cfg.frames) / cfg.rate_hz
+    gait, sway = rng.uniform(1.6, 2.2), rng.uniform(0.5, 1.0)  # Hz
+    ph = rng.uniform(0, 2 * np.pi, size=4)
+    poses = np.empty((cfg.frames, 4, 4))
+    for i, ti in enumerate(ts):
+        yaw = np.interp(ti, t, heading) + np.radians(cfg.sway_yaw_deg) * np.sin(
+            2 * np.pi * sway * ti + ph[0])
+        roll = np.radians(cfg.roll_deg) * np.sin(2 * np.pi * sway * ti + ph[1])
+        pitch = np.radians(cfg.roll_deg) * np.sin(2 * np.pi * 0.7 * sway * ti + ph[2])
+        R = yaw_rotation(yaw) @ rotation_about_axis([0, 1, 0], pitch) @ \
+            rotation_about_axis([1, 0, 0], roll)
+        bob = cfg.bob * np.sin(2 * np.pi * gait * ti + ph[3])
+        g = [np.interp(ti, t, xy[:, 0]), np.interp(ti, t, xy[:, 1]),
+             np.interp(ti, t, ground_z) + mount_height + bob]
+        poses[i] = make_transform(R, np.asarray(g))
+    # one path point per ~0.25 m (turns on the spot repeat none), straight on at both ends
+    keep = np.r_[True, np.diff(np.floor(s / 0.25)) > 0]
+    walk = np.c_[xy, ground_z + mount_height][keep]
+    lead = np.arange(1, int(margin) + 1)[:, None]
+    ends = [np.c_[walk[k, :2] + sign * lead * [np.cos(heading[k]), np.sin(heading[k])],
+                  np.full(len(lead), walk[k, 2])] for k, sign in ((0, -1), (-1, 1))]
+    path = np.concatenate([ends[0][::-1], walk, ends[1]])
+    return Trajectory(poses=poses, times=ts, path=path)
+
+
 def build_trajectory(cfg: SimConfig) -> Trajectory:
     """The trajectory ``cfg.trajectory`` asks for."""
     tcfg = cfg.trajectory
     if tcfg.source == "kitti":
         return kitti_trajectory(tcfg, cfg.scene.path_margin)
-    return procedural_trajectory(tcfg, cfg.sensor.mount_height, cfg.scene.path_margin,
-                                 cfg.seed)
+    make = wander_trajectory if tcfg.source == "wander" else procedural_trajectory
+    return make(tcfg, cfg.sensor.mount_height, cfg.scene.path_margin, cfg.seed)
 
 
 def _arc_length(points: np.ndarray) -> np.ndarray:
