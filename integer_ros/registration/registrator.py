@@ -23,6 +23,7 @@ and uses it as the source of one pair and the target of the next.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -219,7 +220,7 @@ class Registrator:
         t0 = time.perf_counter()
         score = overlap_scorer(source.keypoints, target.keypoints,
                                self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
-        if not learned.overlap == learned.overlap:  # NaN: the checks did not score it
+        if math.isnan(learned.overlap):  # the overlap checks did not score it
             learned.overlap = score(learned.T_target_source)
         learned.timings_ms["auto_score"] = _ms(t0)
         learned.timings_ms["total"] += learned.timings_ms["auto_score"]

@@ -99,6 +99,9 @@ class STIConfig:
 
     enabled: bool = True  # off: the teacher starts from random weights (ablation w/o STI)
     steps: int = 2000
+    # wall-clock cap of the stage (s; 0: none): it ends early, checkpointed, so a run
+    # sized for a machine whose speed is unknown still fits its slot (scripts/train_gpu.sh)
+    max_seconds: float = 0.0
     batch_size: int = 1  # not given: scans per step (each gives one fragment pair)
     optim: OptimConfig = field(default_factory=OptimConfig)
     # Crops: two slabs of the scan along a random horizontal direction sharing a fraction
@@ -123,6 +126,7 @@ class STIConfig:
 
     def __post_init__(self) -> None:
         _check(self.steps >= 0 and self.batch_size >= 1, "sti: need steps >= 0, batch_size >= 1")
+        _check(self.max_seconds >= 0, "sti.max_seconds must be >= 0")
         _check(0 < self.overlap_min <= self.overlap_max <= 1, "sti: need 0 < overlap_min "
                "<= overlap_max <= 1")
         _check(0 < self.period_min <= self.period_max, "sti: need 0 < period_min <= period_max")
@@ -152,6 +156,7 @@ class TeacherStudentConfig:
     """Stage 2: teacher-student training on real consecutive pairs."""
 
     steps: int = 4000
+    max_seconds: float = 0.0  # wall-clock cap of the stage (s; 0: none), as sti.max_seconds
     optim: OptimConfig = field(default_factory=OptimConfig)
     ema_momentum: float = 0.99  # not given: teacher time constant ~100 steps
     # not given: the student starts as a copy of the STI teacher ("teacher"); "random"
@@ -159,7 +164,8 @@ class TeacherStudentConfig:
     student_init: str = "teacher"
 
     def __post_init__(self) -> None:
-        _check(self.steps >= 0, "teacher_student.steps must be >= 0")
+        _check(self.steps >= 0 and self.max_seconds >= 0,
+               "teacher_student: need steps >= 0, max_seconds >= 0")
         _check(0 <= self.ema_momentum < 1, "teacher_student.ema_momentum must be in [0, 1)")
         _check(self.student_init in STUDENT_INITS, f"teacher_student.student_init "
                f"'{self.student_init}': use one of {', '.join(STUDENT_INITS)}")

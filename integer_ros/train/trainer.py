@@ -55,7 +55,8 @@ class TrainResult:
     final: dict = field(default_factory=dict)  # last StepStats of each stage, as dicts
 
 
-RESUME_FREE = ("log", "model.device", "model.num_threads", "frames.cache_dir")
+RESUME_FREE = ("log", "model.device", "model.num_threads", "frames.cache_dir",
+               "sti.max_seconds", "teacher_student.max_seconds")
 
 
 def _comparable(cfg_dict: dict) -> dict:
@@ -225,7 +226,11 @@ def _stage1(cfg, out, state, stores, log, device, final):
                              "step": state["extra"]["stage_step"]})
     lengths = [len(s) for s in stores]
     bar = _bar(steps, sti.step_count, "stage 1 STI", cfg.log.progress)
+    over = _budget(cfg.sti.max_seconds)
     while sti.step_count < steps:
+        if over():
+            _save_last(out, cfg, "sti", sti, sti.step_count)
+            break
         # DDP: the global batch of the step, this rank's slice of it
         picks = distributed.shard(sti_frames(lengths, distributed.global_batch(
             cfg.sti.batch_size), cfg.seed, sti.step_count))
@@ -268,7 +273,11 @@ def _stage2(cfg, out, state, stores, log, device, final, teacher, sti_steps):
     pairs_cfg = replace(cfg.pairs, batch_size=distributed.global_batch(cfg.pairs.batch_size))
     schedule = PairSchedule([len(s) for s in stores], pairs_cfg, ts_cfg.steps, cfg.seed)
     bar = _bar(ts_cfg.steps, ts.step_count, "stage 2 teacher-student", cfg.log.progress)
+    over = _budget(ts_cfg.max_seconds)
     while ts.step_count < ts_cfg.steps:
+        if over():
+            _save_last(out, cfg, "ts", ts, sti_steps + ts.step_count)
+            break
         step = ts.step_count
         picks = distributed.shard(schedule.pairs(step))  # DDP: this rank's slice
         gate = cfg.motion_gate if cfg.motion_gate.enabled else None  # None: no probes read
@@ -279,6 +288,17 @@ def _stage2(cfg, out, state, stores, log, device, final, teacher, sti_steps):
     if ts_cfg.steps == 0 or not distributed.broadcast_object((out / LAST).is_file()):
         _save_last(out, cfg, "ts", ts, sti_steps + ts.step_count)
     return ts
+
+
+def _budget(max_seconds: float):
+    """``over()``: whether the stage has run ``max_seconds`` (never when 0).  DDP: rank 0's
+    clock decides for every rank, so all stop at the same step."""
+    import time
+
+    start = time.monotonic()
+    if max_seconds <= 0:
+        return lambda: False
+    return lambda: bool(distributed.broadcast_object(time.monotonic() - start > max_seconds))
 
 
 def _record(cfg, out, log, bar, stats, final, stepper, stage, global_step, steps) -> None:

@@ -27,8 +27,13 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from integer_ros.geometry import invert, make_transform, rotation_about_axis, transform_points
-from integer_ros.geometry import yaw_rotation
+from integer_ros.geometry import (
+    invert,
+    make_transform,
+    rotation_about_axis,
+    transform_points,
+    yaw_rotation,
+)
 
 
 def _uniform(rng, n: int = 1) -> np.ndarray:

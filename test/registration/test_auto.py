@@ -3,14 +3,13 @@
 import numpy as np
 import pytest
 import torch
+from test_registrator import sim_pair  # noqa: F401  (module fixture)
 
-from integer_ros.config import RegistratorConfig, RegistrationConfig, load_config
+from integer_ros.config import RegistrationConfig, RegistratorConfig, load_config
 from integer_ros.errors import ConfigError
 from integer_ros.geometry import transform_errors
 from integer_ros.registration.auto import fpfh_wins, is_weak
 from integer_ros.registration.registrator import RegistrationResult, Registrator
-
-from test_registrator import sim_pair  # noqa: F401  (module fixture)
 
 
 def auto_cfg(*overrides):

@@ -121,3 +121,28 @@ def test_no_parked_car_on_a_narrow_lane():
     scene = build_scene(cfg, traj, use_cache=False)
     hits = scene.cast(traj.poses[0, :3, 3], np.eye(3, dtype=np.float32)[[0, 1]])
     assert np.all(hits.t > 0.5)  # the sensor is not inside an object
+
+
+def test_turned_sequence_keeps_every_pair_true(tmp_path):
+    from integer_ros.geometry import invert, make_transform, transform_points, yaw_rotation
+    from integer_ros.io.kitti import open_sequence
+    from integer_ros.sim.sequence import simulate_sequence
+    from integer_ros.sim.turned import turn_sequence
+
+    cfg = load_sim_config(None, ["trajectory.source=procedural", "trajectory.frames=3",
+                                 "scene.path_margin=60", "sensor.preset=vlp16"])
+    simulate_sequence(cfg, tmp_path / "seq")
+    yaws = turn_sequence(tmp_path / "seq", tmp_path / "turned", seed=3)
+    assert np.abs(yaws).max() > 20
+    a, b = open_sequence(tmp_path / "seq"), open_sequence(tmp_path / "turned")
+    R = [make_transform(yaw_rotation(np.radians(y)), np.zeros(3)) for y in yaws]
+    for i in range(3):
+        pa, pb = a.read(i).points, b.read(i).points
+        assert np.abs(transform_points(R[i], pa) - pb).max() < 1e-4  # scan i turned by R_i
+        # the pair (i -> 0) of the turned sequence is R_0 T R_i^-1: its points land on
+        # scan 0's turned points exactly where the original's land on scan 0's
+        T_a = invert(a.poses[0]) @ a.poses[i]
+        T_b = invert(b.poses[0]) @ b.poses[i]
+        assert np.allclose(T_b, R[0] @ T_a @ invert(R[i]), atol=1e-5)
+        assert np.isclose(np.linalg.norm(T_a[:3, 3]), np.linalg.norm(T_b[:3, 3]), atol=1e-5)
+    assert not np.allclose(T_a[:3, :3], T_b[:3, :3], atol=1e-2)  # another rotation

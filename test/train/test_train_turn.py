@@ -4,7 +4,6 @@
 import numpy as np
 import pytest
 import torch
-
 from test_train_step import _run, setup  # noqa: F401  (module fixture)
 
 
