@@ -1,11 +1,15 @@
 # Parameters of the adapt node (ros2 run integer_ros adapt --ros-args --params-file THIS).
-# The schema is AdaptNodeConfig in integer_ros/train/adapt/core.py; its training sections are the
-# offline trainer's (integer_ros/train/config.py), with the same meaning and defaults.
+# The schema is AdaptNodeConfig in integer_ros/train/adapt/config.py; its training sections are
+# the offline trainer's (integer_ros/train/config.py), with the same meaning and defaults.
 # Unknown keys are an error. Nested keys are the ROS parameter names: adapt.out_dir, ...
 # model.checkpoint: the weights to start from ('default': the bundled ones; a path;
 # 'none': a seeded random start); a restart resumes from adapt.out_dir instead.
-# Online: constant lr (optim.final_lr_ratio unused), teacher_student.student_init unused,
-# teacher_student.steps = the length of the frame-gap ramp pairs.gap_min -> gap_max.
+# Online: constant lr (optim.final_lr_ratio unused), teacher_student.student_init unused;
+# pair gaps come from schedule.* in seconds of scan stamps (pairs.gap_min, gap_max,
+# pair_stride, ramp_steps and teacher_student.steps unused). What is published is decided
+# by probe.* (a pose-free score on fixed buffered pairs); see integer_ros/train/adapt/.
+# For a new sensor, `integer-ros adapt-experiment` prints the data.* and schedule.*
+# values derived from a bag of it.
 adapt:
   ros__parameters:
     seed: 0
@@ -111,10 +115,35 @@ adapt:
       store_voxel_size: 0.15
       max_scan_interval: 1.0
       min_scans: 10
+    schedule:                   # pair gaps in seconds; the top gap grows while labels are healthy
+      gap_min_s: 0.1
+      gap_max_s: 3.0
+      start_s: 0.5
+      grow_s: 0.5
+      shrink: 0.5
+      healthy_labelled: 0.8
+      healthy_inliers: 100.0
     guard:
       min_teacher_inliers: 30.0
       min_labelled: 0.5
       min_inliers_vs_first: 0.5
+    probe:                      # published only when this score beats the best by margin
+      pairs: 8
+      agree_trans_m: 0.6
+      agree_rot_deg: 3.0
+      inlier_weight: 1.0
+      margin: 0.01
+      rollback_below: 0.0
+      reference_icp: true
+      min_reference_inliers: 50
+      min_span_s: 0.0
+      num_samples: 2500
+      fpfh:
+        voxel_size: 0.3
+        normal_radius: 1.0
+        normal_max_nn: 30
+        feature_radius: 2.5
+        feature_max_nn: 100
     node:
       qos: sensor_data
       reliable_depth: 100

@@ -128,7 +128,7 @@ def run_register(graph, env, clouds, tmp: Path, overrides: list[str]) -> dict:
 
 def run_adapt(graph, env, clouds, tmp: Path, overrides: list[str], steps: int) -> dict:
     """Peak RSS of the adapt node after ``steps`` training steps on ``clouds``."""
-    from integer_ros.train.adapt.core import load_adapt_config
+    from integer_ros.train.adapt import load_adapt_config
     from integer_ros.ros.tools.harness import READY_TIMEOUT_S, Recorder, wait_until
     from integer_ros.bench.common import repo_file
 

@@ -24,7 +24,7 @@ MAX_PAIRS = 8  # distinct pairs; later steps reuse them
 
 
 def _pairs(cfg, source: str, points: int, gap: int, count: int):
-    from integer_ros.train.adapt.core import thin_scan
+    from integer_ros.train.adapt import thin_scan
     from integer_ros.train.data import ScanPair
 
     available = frame_count(source)

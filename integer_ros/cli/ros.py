@@ -55,6 +55,6 @@ def add_verbs(sub) -> None:
     add_arguments(p)
     p.set_defaults(func=_cmd_play)
 
-    from integer_ros.ros.tools.adapt_experiment import add_verbs as add_experiment
+    from integer_ros.cli.adapt_experiment import add_verbs as add_experiment
 
     add_experiment(sub)

@@ -1,12 +1,14 @@
 """The ``adapt`` node: unsupervised online adaptation to the LiDAR on a PointCloud2 topic.
 
 Thin by design: the subscription only queues each message; an intake thread decodes and
-thins the scans, in arrival order, into the buffer of :class:`~integer_ros.train.adapt.core.Adapter`
+thins the scans, in arrival order, into the buffer of :class:`~integer_ros.train.adapt.Adapter`
 (pure, no rclpy); one worker thread (the main thread under ``main()``) trains with the
-offline trainer's teacher-student step, closes an interval every
-``adapt.checkpoint_every`` steps (guard, atomic checkpoint, keep the last K) and
-announces accepted checkpoints on ``node.weights_topic``, where the register node
-hot-swaps them. Topics, parameters and services: docs/ROS_INTERFACE.md.
+offline trainer's teacher-student step and closes an interval every
+``adapt.checkpoint_every`` steps: the guard and the pose-free probe score decide whether
+the interval's weights are published (a new best: atomic checkpoint, announced on
+``node.weights_topic``, where the register node hot-swaps them), trained on, or rolled
+back to the best. The register node is only ever sent the best checkpoint. Topics,
+parameters and services: docs/ROS_INTERFACE.md.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from integer_ros.train.adapt.core import AdaptNodeConfig
+from integer_ros.train.adapt import AdaptNodeConfig
 from integer_ros.errors import CloudFormatError
 from integer_ros.ros.msgs import cloud_from_msg, diagnostic_array, diagnostic_status, stamp_to_ns
 from integer_ros.ros.spin import LoopNode, run_node
@@ -49,7 +51,7 @@ class AdaptNode(LoopNode, Node):
         super().__init__(NODE_NAME, **kwargs)
         # ConfigError: main() prints it and exits 2; nothing here is writable at run time
         self.cfg: AdaptNodeConfig = declare_config(self, AdaptNodeConfig, writable=())
-        from integer_ros.train.adapt.core import Adapter, apply_torch_settings  # torch: after the parameters
+        from integer_ros.train.adapt import Adapter, apply_torch_settings  # torch: after the parameters
         from integer_ros.config import resolve_device
 
         device = resolve_device(self.cfg.model.device)
@@ -170,23 +172,33 @@ class AdaptNode(LoopNode, Node):
             return None
 
     def _close_interval(self, announce: bool = True):
-        """Guard the steps since the last checkpoint; write and announce, or roll back."""
+        """Guard and score the steps since the last decision; publish (a new best), train
+        on, or roll back to the best."""
         a, log = self.adapter, self._log()
+        if a.probe is None and a.cfg.probe.pairs and a.interval:
+            a.choose_probe()  # a save before the first step's probe: fix it now
         outcome = a.close_interval()
         if outcome is None:
             return None
-        v = outcome.verdict
-        if v.accepted:
+        v, d = outcome.verdict, outcome.decision
+        labels = (f"mean teacher inliers {v.teacher_inliers:.1f}, labelled {v.labelled:.2f}, "
+                  f"loss {v.loss:.3f}, gap top {a.schedule.top_s:.2f} s")
+        steps = f"steps {outcome.step - v.steps}-{outcome.step}"
+        if d == "published":
             path = str(Path(outcome.path).resolve())
-            log.info(f"step {outcome.step}: checkpoint {path} (mean teacher inliers "
-                     f"{v.teacher_inliers:.1f}, labelled {v.labelled:.2f}, loss {v.loss:.3f})")
+            log.info(f"step {outcome.step}: new best {path} ({a.history.rows[-1]['reason']}; "
+                     f"{labels})")
             if announce:
                 self._announce(path)
+        elif d == "kept training":
+            log.info(f"{steps}: not published ({a.history.rows[-1]['reason']}; {labels}); "
+                     f"the register node keeps {a.accepted.name}")
         else:
-            self._count("rejections")
-            self._last_rejection = f"step {outcome.step}: {v.reason}"
-            log.warning(f"refused the update of steps {outcome.step - v.steps}-{outcome.step}: "
-                        f"{v.reason}; keeping {a.accepted.name} and training on from it")
+            self._count("rejections" if d == "refused" else "rollbacks")
+            reason = a.history.rows[-1]["reason"]
+            self._last_rejection = f"step {outcome.step}: {d}: {reason}"
+            log.warning(f"{d} the update of {steps}: {reason}; training goes on from the "
+                        f"best, {a.accepted.name} ({labels})")
         return outcome
 
     def _log(self):
@@ -210,11 +222,16 @@ class AdaptNode(LoopNode, Node):
         outcome = self._close_interval()
         a = self.adapter
         if outcome is None:
-            return True, (f"no step since the last checkpoint: step {a.step} is in "
+            return True, (f"no step since the last checkpoint: the best is "
                           f"{Path(a.accepted).resolve()}")
-        if outcome.verdict.accepted:
-            return True, f"saved and announced {Path(outcome.path).resolve()} (step {a.step})"
-        return False, (f"refused: {outcome.verdict.reason}; kept {Path(a.accepted).resolve()}")
+        reason = a.history.rows[-1]["reason"]
+        if outcome.decision == "published":
+            return True, (f"saved and announced {Path(outcome.path).resolve()} (step {a.step}; "
+                          f"{reason})")
+        if outcome.decision == "kept training":
+            return True, (f"not a new best ({reason}); the best stays "
+                          f"{Path(a.accepted).resolve()}")
+        return False, (f"{outcome.decision}: {reason}; kept {Path(a.accepted).resolve()}")
 
     # ------------------------------------------------------------------ services
     def _on_pause(self, _request, response):
@@ -254,13 +271,17 @@ class AdaptNode(LoopNode, Node):
             parts = ["waiting for scans"]
         elif not a.ready():
             parts = [f"buffering: {len(a.buffer)} scans, longest segment "
-                     f"{a.buffer.max_gap() + 1}; training starts at {c.min_scans}"]
+                     f"{a.buffer.max_gap() + 1} scans / {a.buffer.span_s():.1f} s; training "
+                     f"starts at {c.min_scans} scans and, for the probe set, "
+                     f"{a.probe_span_s():g} s"]
         else:
             parts = ["training"]
         level = DiagnosticStatus.OK
         # refused in this period, or the newest interval was refused: the node trains on
         # from old weights until an interval passes (a step can outlast a period)
-        if period["rejections"] or (a.last_verdict is not None and not a.last_verdict.accepted):
+        last = a.last_outcome
+        if period["rejections"] or period["rollbacks"] or (
+                last is not None and last.decision in ("refused", "rolled back")):
             level = DiagnosticStatus.WARN
             parts.append(f"update refused ({self._last_rejection})")
         level = period_alarms(period, level, parts, "training steps", DiagnosticStatus.WARN,
@@ -281,6 +302,8 @@ class AdaptNode(LoopNode, Node):
             return f"{getattr(s, name) if s is not None else nan:.4g}"
 
         inliers = s.teacher_inliers if s is not None else nan
+        o, best = a.last_outcome, a.best_probe
+        score = o.score if o is not None else None
         values = {
             "state": message, "steps": a.step, "steps_this_run": a.steps_this_run,
             "steps_per_minute": f"{a.steps_per_minute():.2f}", "gap": s.gap if s else 0,
@@ -302,6 +325,15 @@ class AdaptNode(LoopNode, Node):
             "announcements": c["announcements"], "rejections": a.rejections,
             "rejections_this_run": c["rejections"], "last_rejection": self._last_rejection,
             "last_guard": ("accepted" if v and v.accepted else v.reason if v else ""),
+            "probe_pairs": len(a.probe) if a.probe is not None else 0,
+            "probe_score": f"{score.score if score else nan:.4f}",
+            "probe_agree": f"{score.agree if score else nan:.4f}",
+            "probe_best": f"{a.best_score:.4f}",
+            "probe_best_agree": f"{best.agree if best else nan:.4f}",
+            "last_decision": o.decision if o is not None else "",
+            "rollbacks": a.rollbacks, "rollbacks_this_run": c["rollbacks"],
+            "schedule_top_s": f"{a.schedule.top_s:.3f}",
+            "score_history": a.history.tail(8),
             "resumed_from": str(a.resumed_from or ""), "start_weights": a.start_weights,
             "paused": str(self._paused.is_set()).lower(), "worker_errors": c["worker_errors"],
         }

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from integer_ros.train.adapt.core import CheckpointRotation
+from integer_ros.train.adapt import CheckpointRotation
 from integer_ros.model.checkpoint import load_checkpoint
 
 KILLS = 8
@@ -18,7 +18,7 @@ KEEP = 3
 WRITER = r"""
 import sys, torch
 torch.set_num_threads(1)
-from integer_ros.train.adapt.core import CheckpointRotation
+from integer_ros.train.adapt import CheckpointRotation
 from integer_ros.model.checkpoint import save_checkpoint
 from integer_ros.config import ModelConfig
 from integer_ros.model.backbone import ResUNet

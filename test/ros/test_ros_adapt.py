@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from integer_ros.train.adapt.core import CheckpointRotation
+from integer_ros.train.adapt import CheckpointRotation
 from integer_ros.ros.tools.harness import NodeProcess, Recorder
 from integer_ros.ros.msgs import cloud_to_msg
 from ros_helpers import FAST, call_service, merge, read_clouds, reliable, wait_until
@@ -68,7 +68,7 @@ def start_weights(tmp_path_factory) -> Path:
     """A tiny network's weights, what the shipped ones are to the real node."""
     import torch
 
-    from integer_ros.train.adapt.core import load_adapt_config
+    from integer_ros.train.adapt import load_adapt_config
     from integer_ros.model.checkpoint import save_checkpoint
     from integer_ros.config import flatten
     from integer_ros.train.step import build_model

@@ -1,13 +1,15 @@
-"""The adapt node's core without rclpy: buffer, gap schedule, guard, checkpoint rotation,
-the schema, and the Adapter's start / resume / roll-back on a tiny network."""
+"""The adapt node's core without rclpy: buffer, schedule in seconds, guard, checkpoint
+rotation, the schema, and the Adapter's start / resume / roll-back on a tiny network.
+The probe guard on the shipped weights: test_adapt_probe.py."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from integer_ros.train.adapt.core import (AdaptNodeConfig, BufferedScan, CheckpointRotation, GuardConfig,
-                               ScanBuffer, judge, load_adapt_config, scheduled_gap, thin_scan)
+from integer_ros.train.adapt import (AdaptNodeConfig, BufferedScan, CheckpointRotation,
+                                    GapSchedule, GuardConfig, Health, ScanBuffer, judge,
+                                    load_adapt_config, thin_scan)
 from integer_ros.config import DataConfig
 from integer_ros.errors import CheckpointError, ConfigError
 
@@ -49,17 +51,19 @@ def test_buffer_segments_on_stamp_jumps_and_pairs_never_span_them():
     for k, t in enumerate(stamps):
         buf.add(t * NS // 10, _pts(10, k))
     assert buf.segments() == [4, 3, 2] and buf.max_gap() == 3
+    assert buf.span_s() == pytest.approx(0.3)
     rng = np.random.default_rng(0)
     for gap in (1, 2):
-        for src, tgt in buf.pick(gap, 20, 1, rng):
-            assert src.segment == tgt.segment and tgt.stamp_ns - src.stamp_ns == gap * NS // 10
-    only = buf.pick(3, 5, 1, rng)
-    assert {(s.points[0, 0], t.points[0, 0]) for s, t in only} == {(0.0, 3.0)}
-    assert buf.pick(4, 1, 1, rng) == []
-    strided = {int(s.points[0, 0]) for s, _ in buf.pick(1, 50, 2, rng)}
-    assert strided <= {0, 2, 4, 6, 7}  # every 2nd scan of each segment starts a pair
+        for p in buf.pick(gap / 10, 20, rng):
+            assert p.source.segment == p.target.segment and p.frames == gap
+            assert p.target.stamp_ns - p.source.stamp_ns == gap * NS // 10
+    only = buf.pick(0.3, 5, rng)
+    assert {(p.source.points[0, 0], p.target.points[0, 0]) for p in only} == {(0.0, 3.0)}
+    longest = buf.pick(0.9, 5, rng)  # no segment spans 0.9 s: the longest gap there is
+    assert all(p.seconds == pytest.approx(0.3) for p in longest)
+    assert ScanBuffer(5, 1.0, 1.0).pick(0.1, 1, rng) == []
     # the motion gate's probe: a later scan of the same segment only
-    src, _ = only[0]
+    src = only[0].source
     assert buf.after(src, 2).points[0, 0] == 2.0 and buf.after(src, 3).points[0, 0] == 3.0
     assert buf.after(src, 4) is None  # the next segment
     assert buf.after(BufferedScan(0, _pts(1), 0), 1) is None  # not in the buffer
@@ -83,7 +87,8 @@ def test_a_scan_is_thinned_once_when_a_pair_first_uses_it_as_thin_scan_would():
     buf = ScanBuffer(max_scans=2, max_mb=10.0, max_interval_s=1.0)
     buf.add(0, raw, thinned=False)
     buf.add(NS // 10, raw.copy(), thinned=False)
-    source, target = buf.pick(1, 1, 1, rng)[0]
+    pick = buf.pick(0.1, 1, rng)[0]
+    source, target = pick.source, pick.target
     assert not source.thinned and buf.megabytes == 2 * raw.nbytes / 2**20
     calls = []
 
@@ -105,11 +110,46 @@ def test_a_scan_is_thinned_once_when_a_pair_first_uses_it_as_thin_scan_would():
     assert buf.megabytes == before and evicted.thinned
 
 
-def test_gap_ramps_over_teacher_student_steps_capped_by_the_buffer():
-    cfg = load_adapt_config(None, ["pairs.gap_min=1", "pairs.gap_max=5",
-                                   "teacher_student.steps=11"])
-    assert [scheduled_gap(s, cfg, 100) for s in (0, 5, 10, 50)] == [1, 3, 5, 5]
-    assert scheduled_gap(10, cfg, 2) == 2
+@pytest.mark.parametrize("rate_hz", [2.0, 10.0])
+def test_pair_gaps_follow_the_stamps_in_seconds_at_any_scan_rate(rate_hz):
+    """The same schedule gives the same seconds between paired scans at 2 Hz and 10 Hz;
+    only the frame count differs (a frame schedule gave 15 s pairs on a 2 Hz sensor)."""
+    period_ns = int(NS / rate_hz)
+    buf = ScanBuffer(max_scans=1000, max_mb=100.0, max_interval_s=1.0)
+    jitter = np.random.default_rng(3).integers(0, period_ns // 20, 400)  # stamp jitter
+    for k in range(int(20 * rate_hz) + 1):  # 20 s of scans
+        buf.add(k * period_ns + int(jitter[k]), _pts(10, k))
+    rng = np.random.default_rng(0)
+    half = 0.5 / rate_hz + 0.05  # nearest scan: within half a period (+ jitter)
+    for gap_s in (0.5, 1.0, 3.0, 7.5):
+        picks = buf.pick(gap_s, 30, rng)
+        assert len(picks) == 30 and all(abs(p.seconds - gap_s) <= half for p in picks)
+        assert {p.frames for p in picks} <= {round(gap_s * rate_hz) + d for d in (-1, 0, 1)}
+    cfg = load_adapt_config(None, ["schedule.gap_min_s=0.5", "schedule.start_s=4.0"]).schedule
+    sched = GapSchedule(cfg)
+    drawn = [sched.draw(np.random.default_rng(k)) for k in range(200)]
+    assert min(drawn) >= 0.5 and max(drawn) <= 3.0  # start_s is capped by gap_max_s
+    seconds = [p.seconds for k in range(50) for p in buf.pick(sched.draw(rng), 1, rng)]
+    assert max(seconds) <= 3.0 + half and min(seconds) >= 0.5 - half
+
+
+def test_schedule_grows_only_while_pseudo_labels_are_healthy_and_shrinks_when_not():
+    cfg = load_adapt_config(None, [
+        "schedule.gap_min_s=0.5", "schedule.gap_max_s=8.0", "schedule.start_s=1.0",
+        "schedule.grow_s=1.0", "schedule.shrink=0.5", "schedule.healthy_labelled=0.8",
+        "schedule.healthy_inliers=100"]).schedule
+    sched = GapSchedule(cfg)
+    assert sched.top_s == 1.0
+    good, few_labels, few_inliers = Health(0.9, 150.0), Health(0.5, 150.0), Health(0.9, 60.0)
+    tops = []
+    for h in [good] * 3 + [few_labels, few_inliers, Health(float("nan"), 150.0)] + [good] * 9:
+        sched.update(h)
+        tops.append(sched.top_s)
+    assert tops[:3] == [2.0, 3.0, 4.0]  # healthy: +1 s each
+    assert tops[3:6] == [2.25, 1.375, 0.9375]  # degraded: halfway back to gap_min_s
+    assert tops[-1] == 8.0 and max(tops) == 8.0  # capped at gap_max_s
+    assert [ok for _, ok in sched.history][:6] == [True] * 3 + [False] * 3
+    assert GapSchedule(cfg, top_s=100.0).top_s == 8.0  # a resumed value is clamped
 
 
 # --------------------------------------------------------------------------- guard
@@ -139,7 +179,7 @@ def test_guard_accepts_healthy_and_refuses_collapsed_intervals():
 
 
 def test_guard_compares_teacher_inliers_at_like_frame_gaps():
-    from integer_ros.train.adapt.core import gap_bucket, inliers_by_gap
+    from integer_ros.train.adapt import gap_bucket, inliers_by_gap
 
     g = GuardConfig(min_teacher_inliers=30, min_labelled=0.5, min_inliers_vs_first=0.5)
     assert [gap_bucket(S(gap=k)) for k in (1, 2, 3, 4, 7, 8, 30)] == [1, 2, 2, 3, 3, 4, 5]
@@ -185,6 +225,10 @@ def test_shipped_yaml_is_the_defaults_and_bad_values_are_one_line_errors():
         load_adapt_config(None, ["sti.steps=3"])  # stage 1 is not part of the node
     with pytest.raises(ConfigError, match="node.qos 'fast'"):
         load_adapt_config(None, ["node.qos=fast"])
+    with pytest.raises(ConfigError, match="0 < gap_min_s <= gap_max_s"):
+        load_adapt_config(None, ["schedule.gap_min_s=5", "schedule.gap_max_s=3"])
+    with pytest.raises(ConfigError, match="probe: need pairs >= 0"):
+        load_adapt_config(None, ["probe.pairs=-1"])
     tc = load_adapt_config(None, ["adapt.store_voxel_size=0.2", "fgc.num_samples=99"]
                            ).train_config()
     assert tc.frames.store_voxel_size == 0.2 and tc.fgc.num_samples == 99
@@ -214,7 +258,7 @@ def scans(kitti_sequence, one_thread):
 def _adapter(tmp_path, extra=()):
     import torch
 
-    from integer_ros.train.adapt.core import Adapter
+    from integer_ros.train.adapt import Adapter
 
     cfg = load_adapt_config(None, TINY + [f"adapt.out_dir={tmp_path / 'out'}",
                                           f"model.checkpoint={tmp_path / 'start.pt'}", *extra])
@@ -238,8 +282,9 @@ def test_adapter_trains_checkpoints_rolls_back_and_resumes(tmp_path, scans):
     from integer_ros.model.checkpoint import load_checkpoint
 
     _start_weights(tmp_path)
+    # probe.pairs=0: every accepted interval is published (the probe: test_adapt_probe.py)
     off = ["guard.min_teacher_inliers=0", "guard.min_labelled=0", "adapt.checkpoint_every=2",
-           "adapt.keep_last=2"]
+           "adapt.keep_last=2", "probe.pairs=0"]
     a = _adapter(tmp_path, off)
     assert a.step == 0 and a.resumed_from is None and a.accepted.name == "adapt-00000000.pt"
     assert not a.ready()

@@ -1,38 +1,71 @@
 """`integer-ros adapt-experiment`: adapt to a new LiDAR from bag playback, scored before/after.
 
-What issue 6 asks a user to see, in one command::
+What a user runs to see adaptation on their own sensor, in one command::
 
-    score START on held-out pairs of --test-bag                      (before)
-        (a bag without /gt/pose: agreement with chained ICP, integer_ros.evaluation.icp_agreement)
+    derive settings from --adapt-bag (scan rate, ranges) and print them   (settings.py)
+    test bag with /gt/pose: RR by KITTI's distance bins; without: pose-free, pairs binned
+        by time gap (or distance) with FPFH + SC2-PCR + ICP references   (posefree.py)
     adapt node (child) <- play --adapt-bag --loop  (/points only, no poses)
-    register node (child, optional) follows the adapt node's announcements (hot swap)
-    ... for --minutes of wall time ...
-    stop all; score every kept checkpoint on the same held-out pairs (learning curve)
-    print before | after side by side; write curve.png, table.txt, experiment.json
+    register node (child, optional) follows the adapt node's announcements (only bests)
+    ... for minutes of wall time ...
+    stop all; score every published checkpoint on the same held-out pairs (learning curve)
+    print before | after side by side, the probe history per published checkpoint;
+    write curve.png, table.txt, experiment.json
 
 The adapt node runs exactly as in the field (``python -m integer_ros adapt``, its params
-file written here from config/adapt.yaml plus ``--set`` overrides); nothing here trains.
-The register node's hot swaps are counted from its log (``reload_weights:`` lines).
+file written here from config/adapt.yaml plus the derived settings plus overrides); nothing
+here trains. The register node's hot swaps are counted from its log (``reload_weights:``).
+The command line is integer_ros/cli/adapt_experiment.py; this side takes
+:class:`ExperimentOptions` and reports through a ``log`` callable (nothing is printed here).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from integer_ros.errors import ConfigError
+
+REGISTRATOR_SECTIONS = ("data.", "sc2pcr.", "matching.")  # derived keys scoring also uses
+
+
+@dataclass
+class ExperimentOptions:
+    """What one experiment does (the CLI's flags, integer_ros/cli/adapt_experiment.py)."""
+
+    start: Path  # weights to adapt (e.g. the shipped ones)
+    adapt_bag: Path  # played in a loop into the adapt node
+    test_bag: Path  # held-out scans; with or without /gt/pose
+    minutes: float = 15.0
+    rate: float = 1.0  # playback speed factor
+    checkpoint_every: int = 20  # steps per interval
+    config: Path | None = None  # adapt params YAML
+    overrides: list[str] = field(default_factory=list)  # adapt node KEY=VALUE
+    derive: bool = True  # derive the sensor's settings from adapt_bag (overrides win)
+    register: bool = True  # a register node beside the adapt node
+    register_set: list[str] = field(default_factory=list)
+    register_nice: str = "idle"  # "idle" (SCHED_IDLE) or a niceness
+    eval_set: list[str] = field(default_factory=list)  # registrator overrides for scoring
+    eval_checkpoints: int = 6  # points of the curve
+    max_pairs_per_bin: int = 10
+    pair_stride: int = 1  # with poses: one target frame every N
+    bin_by: str = "time"  # without poses: "time" (s) | "distance" (m) bins
+    ready_timeout: float = 300.0  # s for the adapt node
+    out: str = "results"
+    score_only: Path | None = None  # score an earlier run's folder, no adaptation
 
 
 def adapt_params(base: Path | None, start: Path, ckpt_dir: Path, every: int,
                  overrides: list[str]) -> dict:
     """The adapt node's parameters: ``base`` YAML <- the experiment's <- ``overrides``."""
-    from integer_ros.train.adapt.core import load_adapt_config
+    from integer_ros.train.adapt import load_adapt_config
     from integer_ros.config import to_dict
 
     fixed = [f"model.checkpoint={start}", f"adapt.out_dir={ckpt_dir}", "adapt.resume=false",
@@ -68,7 +101,7 @@ def lower_priority(pid: int, nice: str) -> None:
 
 def _checkpoints(ckpt_dir: Path, limit: int) -> list[Path]:
     """Checkpoints after step 0, oldest first, thinned evenly to ``limit`` (the last always in)."""
-    from integer_ros.train.adapt.core import CheckpointRotation
+    from integer_ros.train.adapt import CheckpointRotation
 
     rotation = CheckpointRotation(ckpt_dir, 1)
     found = [p for p in reversed(rotation.checkpoints()) if rotation.step_of(p)]  # not step 0
@@ -80,7 +113,7 @@ def _checkpoints(ckpt_dir: Path, limit: int) -> list[Path]:
     return [found[i] for i in sorted(picks)]
 
 
-def run_nodes(args: argparse.Namespace, out: Path) -> dict:
+def run_nodes(args: ExperimentOptions, out: Path) -> dict:
     """Adapt (and register) fed by the looping player for ``args.minutes``; what happened."""
     from integer_ros.ros.tools.harness import NodeProcess, ros_environment
     from integer_ros.ros.tools.live_eval import write_params_file
@@ -187,126 +220,165 @@ def _has_poses(bag: Path) -> bool:
         return False
 
 
-def score_by_icp(checkpoints: dict[str, Path], bag: Path, max_gap: int,
-                 overrides: list[str]) -> dict[str, dict]:
-    """No ground truth: each checkpoint's agreement with the chained ICP reference."""
-    from integer_ros.io.bag import iter_scans
+def _registrator(path: Path, overrides: list[str], method: str = "learned"):
     from integer_ros.config import RegistratorConfig, load_config
-    from integer_ros.evaluation.icp_agreement import agreement, icp_chain
     from integer_ros.registration.registrator import Registrator
 
-    clouds = [c.points for c in iter_scans(bag, topic="/points")]
-    ref = icp_chain(clouds, max_gap)
+    spec = [f"model.checkpoint={path}"] if method == "learned" else []
+    return Registrator(load_config(RegistratorConfig, None, spec + [
+        f"registration.method={method}", *overrides]))
+
+
+def posefree_reference(bag: Path, per_bin: int, overrides: list[str], bin_by: str):
+    """FPFH + SC2-PCR + ICP references for the test bag's pairs (no poses needed)."""
+    import numpy as np
+
+    from integer_ros.io.bag import iter_scans
+    from integer_ros.train.adapt.posefree import (DISTANCE_EDGES_M, TIME_EDGES_S,
+                                                  build_reference)
+
+    clouds = [(c.stamp_ns, c.points) for c in iter_scans(bag, topic="/points")]
+    fpfh = _registrator(Path(), [*overrides, "registration.icp_refine=true"], "fpfh")
+    edges = TIME_EDGES_S if bin_by == "time" else DISTANCE_EDGES_M
+    return build_reference(lambda k: clouds[k][1], np.array([s for s, _ in clouds]), fpfh,
+                           per_bin, edges, bin_by)
+
+
+def score_posefree(checkpoints: dict[str, Path], ref, overrides: list[str],
+                   log: Callable[[str], None]) -> dict[str, dict]:
+    """Each checkpoint on the pose-free reference pairs."""
+    from integer_ros.train.adapt.posefree import score_reference
+
     out = {}
     for name, path in checkpoints.items():
-        cfg = load_config(RegistratorConfig, None, [f"model.checkpoint={path}",
-                                                    "registration.method=learned", *overrides])
-        out[name] = agreement(Registrator(cfg), clouds, ref)
-        print(f"scored {name}: {out[name]['agree_pct']:.1f} % within ICP's pose", flush=True)
+        out[name] = score_reference(_registrator(path, overrides), ref)
+        log(f"scored {name}: mRR {out[name]['mrr']:.1f} against the FPFH reference "
+            f"({out[name]['pairs']} pairs)")
     return out
 
 
 def _pseudo_labels(path: Path) -> dict:
-    """The guard's interval statistics a checkpoint carries (teacher inliers, labelled)."""
+    """The guard's interval statistics and probe score a checkpoint carries."""
     from integer_ros.model.checkpoint import load_checkpoint
 
-    guard = (load_checkpoint(path).get("extra") or {}).get("guard") or {}
-    return {k: guard.get(k) for k in ("teacher_inliers", "labelled", "loss", "steps")}
+    extra = load_checkpoint(path).get("extra") or {}
+    guard, probe = extra.get("guard") or {}, extra.get("probe") or {}
+    row = {k: guard.get(k) for k in ("teacher_inliers", "labelled", "loss", "steps")}
+    row.update(probe_score=probe.get("score"), probe_agree=probe.get("agree"),
+               probe_inlier_ratio=probe.get("inlier_ratio"))
+    return row
 
 
-def run_adapt_experiment(args: argparse.Namespace) -> int:
+def derived_settings(opts: ExperimentOptions, log: Callable[[str], None]) -> list[str]:
+    """The sensor's settings from the adapt bag, printed; [] when not derived."""
+    if not opts.derive:
+        return []
+    from integer_ros.train.adapt.settings import bag_settings
+
+    settings = bag_settings(opts.adapt_bag)
+    log(settings.describe())
+    return settings.overrides()
+
+
+def _history(out: Path) -> list[dict]:
+    from integer_ros.train.adapt import HISTORY_JSON
+
+    path = out / "checkpoints" / HISTORY_JSON
+    return json.loads(path.read_text()) if path.is_file() else []
+
+
+def format_history(rows: list[dict], scores: dict[str, dict], key: str) -> str:
+    """Per published checkpoint: the adapt node's probe score and pseudo-label health
+    beside the held-out score."""
+    head = ("step | decision  | probe score | probe agree | probe IR | teacher inliers | "
+            f"labelled | gap top s | held-out {key}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        if r["decision"] not in ("start", "published"):
+            continue
+        name = Path(r["checkpoint"]).stem if r["checkpoint"] else (
+            "before" if r["decision"] == "start" else "")
+        held = scores.get(name, {}).get(key)
+
+        def f(v, fmt):
+            return format(v, fmt) if isinstance(v, (int, float)) else "-"
+
+        lines.append(f"{r['step']:>4} | {r['decision']:<9} | {f(r['probe_score'], '11.3f')} | "
+                     f"{f(r['probe_agree'], '11.3f')} | {f(r['probe_inlier_ratio'], '8.3f')} | "
+                     f"{f(r['teacher_inliers'], '15.1f')} | {f(r['labelled'], '8.2f')} | "
+                     f"{f(r['schedule_top_s'], '9.2f')} | {f(held, '.1f')}")
+    n = {d: sum(r["decision"] == d for r in rows) for d in
+         ("published", "kept training", "rolled back", "refused")}
+    lines.append(", ".join(f"{v} {k}" for k, v in n.items()) + " intervals")
+    return "\n".join(lines)
+
+
+def run_adapt_experiment(opts: ExperimentOptions, log: Callable[[str], None] | None = None
+                         ) -> int:
+    """The experiment; returns the exit code (0). ``log`` receives every line of output."""
     from integer_ros.cli.evaluate import score_checkpoints
     from integer_ros.evaluation.metrics import format_table
-    from integer_ros.evaluation.icp_agreement import format_agreement
     from integer_ros.io.results import make_results_dir
+    from integer_ros.train.adapt.posefree import format_posefree
 
-    if not args.start.is_file():
-        raise ConfigError(f"--start {args.start}: no such checkpoint")
-    with_gt = _has_poses(args.test_bag)
-    if args.score_only is not None:
-        out = args.score_only
+    log = log or (lambda _line: None)
+    if not opts.start.is_file():
+        raise ConfigError(f"--start {opts.start}: no such checkpoint")
+    derived = derived_settings(opts, log)
+    opts.overrides = [*derived, *opts.overrides]
+    eval_set = [o for o in derived if o.startswith(REGISTRATOR_SECTIONS)] + list(opts.eval_set)
+    with_gt = _has_poses(opts.test_bag)
+    ref = None
+    if not with_gt:  # before the nodes: the reference needs no weights
+        ref = posefree_reference(opts.test_bag, opts.max_pairs_per_bin, eval_set, opts.bin_by)
+        log(f"test bag without poses: {len(ref.pairs)} pairs with an FPFH + SC2-PCR + ICP "
+            f"reference ({ref.dropped} dropped: not converged), bins {', '.join(ref.labels())}")
+    if opts.score_only is not None:
+        out = opts.score_only
         run = recorded_run(out)
     else:
-        out = make_results_dir(args.out, "adapt_experiment")
+        out = make_results_dir(opts.out, "adapt_experiment")
         (out / "checkpoints").mkdir()
-        run = run_nodes(args, out)
-    kept = _checkpoints(out / "checkpoints", args.eval_checkpoints)
-    names = {"before": args.start, **{p.stem: p for p in kept}}
+        run = run_nodes(opts, out)
+    kept = _checkpoints(out / "checkpoints", opts.eval_checkpoints)
+    names = {"before": opts.start, **{p.stem: p for p in kept}}
     last = kept[-1].stem if kept else "before"
     rows = [("before (start weights)", "before"), (f"after ({last})", last)]
     if with_gt:
-        scores = score_checkpoints(names, [args.test_bag], args.max_pairs_per_bin,
-                                   args.eval_set, stride=args.pair_stride)
+        scores = score_checkpoints(names, [opts.test_bag], opts.max_pairs_per_bin,
+                                   eval_set, stride=opts.pair_stride)
         metric, key = "mRR on held-out pairs (%)", "mrr"
         table = format_table([(label, scores[n]) for label, n in rows])
     else:
-        scores = score_by_icp(names, args.test_bag, args.icp_max_gap, args.eval_set)
-        metric, key = "agreement with chained ICP (%)", "agree_pct"
-        table = format_agreement([(label, scores[n]) for label, n in rows])
+        scores = score_posefree(names, ref, eval_set, log)
+        metric, key = "mRR against FPFH + SC2-PCR references, pose-free (%)", "mrr"
+        table = format_posefree([(label, scores[n]) for label, n in rows])
     labels = {p.stem: _pseudo_labels(p) for p in kept}
     curve = [(0.0, scores["before"][key])] + [
         ((p.stat().st_mtime - run["t0"]) / 60.0, scores[p.stem][key]) for p in kept]
-    print(table)
+    history = _history(out)
+    log(table)
+    log(format_history(history, scores, key))
     steps = int(last.split("-")[-1]) if kept else 0
-    summary = (f"adaptation: {run['wall_s'] / 60:.1f} min wall, {steps} steps, "
-               f"{len(kept)} checkpoints scored, register hot swaps: {run['register_swaps']}, "
-               f"{metric} {scores['before'][key]:.1f} -> {scores[last][key]:.1f}")
+    summary = (f"adaptation: {run['wall_s'] / 60:.1f} min wall, {steps} steps at the last "
+               f"published checkpoint, {len(kept)} checkpoints scored, register hot swaps: "
+               f"{run['register_swaps']}, {metric} {scores['before'][key]:.1f} -> "
+               f"{scores[last][key]:.1f}")
     if kept:
         first, final = labels[kept[0].stem], labels[last]
         summary += (f"; pseudo-labels (teacher inliers, labelled share) "
-                    f"{first['teacher_inliers']:.0f}, {first['labelled']:.2f} in the first "
-                    f"interval -> {final['teacher_inliers']:.0f}, {final['labelled']:.2f} in "
-                    "the last")
-    print(summary)
-    (out / "table.txt").write_text(table + "\n" + summary + "\n")
-    plot_curve(out / "curve.png", curve, metric, f"{args.test_bag.name}: adaptation from "
-                                                 f"{args.start.parent.name}/{args.start.stem}")
+                    f"{first['teacher_inliers']:.0f}, {first['labelled']:.2f} at the first "
+                    f"published checkpoint -> {final['teacher_inliers']:.0f}, "
+                    f"{final['labelled']:.2f} at the last")
+    log(summary)
+    (out / "table.txt").write_text(table + "\n" + format_history(history, scores, key) + "\n"
+                                   + summary + "\n")
+    plot_curve(out / "curve.png", curve, metric, f"{opts.test_bag.name}: adaptation from "
+                                                 f"{opts.start.parent.name}/{opts.start.stem}")
     (out / "experiment.json").write_text(json.dumps(
-        {"run": run, "start": str(args.start), "adapt_bag": str(args.adapt_bag),
-         "test_bag": str(args.test_bag), "metric": metric, "curve_min": curve,
-         "scores": scores, "pseudo_labels": labels}, indent=2, default=float))
-    print(f"results: {out}")
+        {"run": run, "start": str(opts.start), "adapt_bag": str(opts.adapt_bag),
+         "test_bag": str(opts.test_bag), "metric": metric, "curve_min": curve,
+         "derived_settings": derived, "scores": scores, "pseudo_labels": labels,
+         "history": history}, indent=2, default=float))
+    log(f"results: {out}")
     return 0
-
-
-def _nice(text: str) -> str:
-    if text == "idle" or (text.isdigit() and int(text) <= 19):
-        return text
-    raise argparse.ArgumentTypeError(f"{text!r}: 'idle' or a niceness 0-19")
-
-
-def add_verbs(sub) -> None:
-    p = sub.add_parser("adapt-experiment", help="adapt to a new sensor from a bag; before/after",
-                       description=__doc__.split("\n\n")[0])
-    p.add_argument("--start", type=Path, required=True, help="weights to adapt (e.g. shipped)")
-    p.add_argument("--adapt-bag", type=Path, required=True, help="bag played (looping)")
-    p.add_argument("--test-bag", type=Path, required=True, help="held-out bag with /gt/pose")
-    p.add_argument("--minutes", type=float, default=15.0, help="wall time of adaptation")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
-    p.add_argument("--checkpoint-every", type=int, default=20, help="steps per checkpoint")
-    p.add_argument("--config", type=Path, default=None, help="adapt params YAML")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="adapt node parameter")
-    p.add_argument("--no-register", dest="register", action="store_false",
-                   help="no register node beside the adapt node")
-    p.add_argument("--register-set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--register-nice", default="idle", type=_nice,
-                   help="priority of the register node: it shows the hand-over, the CPU is "
-                        "the adapt node's. 'idle' (SCHED_IDLE: only CPU the rest leaves "
-                        "idle), or a niceness 1-19 (0: as this process)")
-    p.add_argument("--eval-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="registrator override for scoring")
-    p.add_argument("--eval-checkpoints", type=int, default=6, help="points of the curve")
-    p.add_argument("--max-pairs-per-bin", type=int, default=10)
-    p.add_argument("--pair-stride", type=int, default=1,
-                   help="one target frame every N (as evaluate): spreads the capped pairs "
-                        "over the test bag instead of its first frames")
-    p.add_argument("--icp-max-gap", type=int, default=10,
-                   help="test bag without poses: pairs up to this many frames apart, scored "
-                        "against chained ICP")
-    p.add_argument("--ready-timeout", type=float, default=300.0, help="s for the adapt node")
-    p.add_argument("--out", default="results")
-    p.add_argument("--score-only", type=Path, default=None, metavar="RUN_DIR",
-                   help="no adaptation: score the checkpoints of an earlier run's folder "
-                        "(e.g. after its scoring was interrupted) and write its results there")
-    p.set_defaults(func=run_adapt_experiment)

@@ -141,7 +141,7 @@ def node_params(args: argparse.Namespace, out: Path) -> dict:
         base, needs = {}, {"node": {"qos": "reliable", "mode": "sequential",
                                     "watch_weights": False}}  # no foreign hot-swap mid-run
     else:  # the adapt module imports the trainer's modules: only when asked for
-        from integer_ros.train.adapt.core import AdaptNodeConfig as schema
+        from integer_ros.train.adapt import AdaptNodeConfig as schema
         base, needs = ADAPT_PRESET, {"node": {"qos": "reliable", "weights_topic": WEIGHTS},
                                      "adapt": {"out_dir": str(out / "adapt_checkpoints")}}
     data = merge(merge(base, read_yaml(args.config, args.node) if args.config else {}), needs)

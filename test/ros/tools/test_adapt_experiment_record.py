@@ -65,7 +65,7 @@ def test_the_register_node_can_be_lowered_to_idle_or_a_niceness(nice):
 def test_a_bad_priority_is_refused_by_the_parser():
     import argparse
 
-    from integer_ros.ros.tools.adapt_experiment import _nice
+    from integer_ros.cli.adapt_experiment import _nice
 
     assert _nice("idle") == "idle" and _nice("19") == "19"
     with pytest.raises(argparse.ArgumentTypeError):

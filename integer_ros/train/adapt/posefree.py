@@ -1,0 +1,138 @@
+"""Scoring a bag without poses: pairs binned by time gap (or by reference distance), each
+with a reference pose from FPFH + SC2-PCR + ICP computed once, against which any
+checkpoint is scored (the held-out counterpart of the probe set).
+
+Bins: KITTI's 5-50 m distance bins fit a car; a hand-held or indoor sensor moves a few
+metres in seconds, so the default bins are 2 s wide up to 10 s (or 2 m wide up to 10 m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from integer_ros.geometry import transform_errors
+from integer_ros.train.adapt.buffer import NS
+
+TIME_EDGES_S = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
+DISTANCE_EDGES_M = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
+RR_TRANS_M, RR_ROT_DEG = 2.0, 5.0  # the paper's success thresholds
+
+
+@dataclass
+class PosefreeReference:
+    """Pairs (source i, target j) of a bag's scans with FPFH reference poses."""
+
+    clouds: dict[int, np.ndarray]  # only the scans some pair uses
+    stamps_ns: np.ndarray  # (N,) of every scan of the bag
+    pairs: list[tuple[int, int]] = field(default_factory=list)
+    T_ref: list[np.ndarray] = field(default_factory=list)
+    bins: list[int] = field(default_factory=list)  # bin index of each pair
+    edges: tuple[float, ...] = TIME_EDGES_S
+    bin_by: str = "time"  # "time" (s) | "distance" (m of the reference translation)
+    dropped: int = 0  # candidate pairs whose FPFH reference did not converge
+
+    def labels(self) -> list[str]:
+        unit = "s" if self.bin_by == "time" else "m"
+        return [f"[{a:g},{b:g}) {unit}" for a, b in zip(self.edges[:-1], self.edges[1:])]
+
+
+def _candidates(stamps_ns: np.ndarray, edges, per_bin: int) -> list[tuple[int, int]]:
+    """Per time bin, ``per_bin`` pairs whose gap is the bin's middle, sources spread over
+    the bag; with distance bins the candidates span every gap up to the last edge."""
+    t = (stamps_ns - stamps_ns[0]) / NS
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        gap = 0.5 * (lo + hi) if lo > 0 else max(hi / 4, float(np.median(np.diff(t))))
+        starts = np.flatnonzero(t + gap <= t[-1])
+        for i in starts[np.linspace(0, len(starts) - 1, per_bin).round().astype(int)] if len(
+                starts) else []:
+            j = int(np.argmin(np.abs(t - (t[i] + gap))))
+            if j > i and (int(i), j) not in out:
+                out.append((int(i), j))
+    return out
+
+
+def build_reference(clouds_of, stamps_ns: np.ndarray, registrator, per_bin: int = 6,
+                    edges=TIME_EDGES_S, bin_by: str = "time") -> PosefreeReference:
+    """FPFH references for pairs of every bin.
+
+    Args:
+        clouds_of: ``index -> (N, 3)`` points of scan ``index``.
+        stamps_ns: stamps of the bag's scans.
+        registrator: an FPFH :class:`~integer_ros.registration.registrator.Registrator`
+            (with ICP refinement, as the probe's).
+        per_bin: pairs tried per bin.
+    """
+    ref = PosefreeReference({}, np.asarray(stamps_ns), edges=tuple(edges), bin_by=bin_by)
+    desc: dict[int, object] = {}
+
+    def describe(k):
+        if k not in desc:
+            ref.clouds[k] = clouds_of(k)
+            desc[k] = registrator.describe(ref.clouds[k])
+        return desc[k]
+
+    dist_edges = edges if bin_by == "distance" else None
+    cands = _candidates(ref.stamps_ns, TIME_EDGES_S if dist_edges else edges, per_bin)
+    for i, j in cands:
+        res = registrator.register_features(describe(i), describe(j))
+        if not res.converged:
+            ref.dropped += 1
+            continue
+        T = np.asarray(res.T_target_source)
+        value = (ref.stamps_ns[j] - ref.stamps_ns[i]) / NS if bin_by == "time" else float(
+            np.linalg.norm(T[:3, 3]))
+        b = int(np.searchsorted(edges, value, side="right")) - 1
+        if 0 <= b < len(edges) - 1:
+            ref.pairs.append((i, j))
+            ref.T_ref.append(T)
+            ref.bins.append(b)
+    return ref
+
+
+def score_reference(registrator, ref: PosefreeReference, agree_trans_m: float = 0.6,
+                    agree_rot_deg: float = 3.0) -> dict:
+    """A checkpoint's registrations of the reference pairs, per bin: RR against the
+    reference (2 m / 5 deg), the tighter agreement share, median errors and inliers."""
+    feats = {k: registrator.describe(c) for k, c in ref.clouds.items()}
+    rows = []
+    for (i, j), T, b in zip(ref.pairs, ref.T_ref, ref.bins):
+        res = registrator.register_features(feats[i], feats[j])
+        rre, rte = transform_errors(np.asarray(res.T_target_source), T)
+        rows.append((b, rre, rte, int(res.num_inliers)))
+    bins = {}
+    for b, label in enumerate(ref.labels()):
+        sel = [r for r in rows if r[0] == b]
+        if not sel:
+            continue
+        rre = np.array([r[1] for r in sel])
+        rte = np.array([r[2] for r in sel])
+        bins[label] = {
+            "pairs": len(sel),
+            "rr": 100.0 * float(np.mean((rre < RR_ROT_DEG) & (rte < RR_TRANS_M))),
+            "agree": 100.0 * float(np.mean((rre < agree_rot_deg) & (rte < agree_trans_m))),
+            "median_rte_m": float(np.median(rte)), "median_rre_deg": float(np.median(rre)),
+            "median_inliers": float(np.median([r[3] for r in sel]))}
+    vals = [v["rr"] for v in bins.values()]
+    return {"bins": bins, "mrr": float(np.mean(vals)) if vals else float("nan"),
+            "magree": float(np.mean([v["agree"] for v in bins.values()])) if vals else
+            float("nan"), "pairs": len(rows)}
+
+
+def format_posefree(rows: list[tuple[str, dict]]) -> str:
+    """One line per (name, score_reference dict): RR per bin, then the means."""
+    labels = list(dict.fromkeys(k for _, s in rows for k in s["bins"]))
+    width = max(10, *(len(n) for n, _ in rows))
+    head = f"{'weights':<{width}} | " + " | ".join(f"{lab:>11}" for lab in labels) + \
+        " | mRR  | mAgree"
+    lines = [head, "-" * len(head)]
+    for name, s in rows:
+        cells = [f"{s['bins'][lab]['rr']:>11.1f}" if lab in s["bins"] else f"{'':>11}"
+                 for lab in labels]
+        lines.append(f"{name:<{width}} | " + " | ".join(cells) +
+                     f" | {s['mrr']:>4.1f} | {s['magree']:>5.1f}")
+    lines.append("RR per bin (%): within 2 m / 5 deg of the FPFH + SC2-PCR + ICP reference; "
+                 "mAgree: within the probe's tighter thresholds")
+    return "\n".join(lines)
