@@ -1,6 +1,7 @@
 """The adapt node over loopback DDS: a simulated bag played into it trains a tiny network,
 accepted checkpoints reach a running register node, a corrupt announcement is refused,
-pause / resume / save_now, kill -9 and resume, the guard, and the exit codes."""
+pause / resume / save_now, kill -9 and resume, the guard, the probe guard (the register
+node ends on the best checkpoint), and the exit codes."""
 
 import signal
 import subprocess
@@ -29,6 +30,8 @@ TINY = {"data": {"min_range": 1.0, "max_range": 40.0, "max_points": 4000},
         "fgc": {"num_samples": 256, "min_seeds": 16, "num_labels": 128, "max_iters": 10},
         "pbsa": {"num_pos": 64, "max_hard": 64}, "abcont": {"num_pos": 64, "num_neg": 128},
         "adapt": {"min_scans": 3, "keep_last": 3},
+        # the probe guard has its own test below; here every accepted interval is published
+        "probe": {"pairs": 0},
         "node": {"diagnostics_period": 0.3}}
 OPEN_GUARD = {"guard": {"min_teacher_inliers": 0.0, "min_labelled": 0.0,
                         "min_inliers_vs_first": 0.0}}  # a random tiny teacher labels nothing
@@ -242,6 +245,71 @@ def test_guard_refuses_a_collapsed_update(sim_bag, graph, start_adapt, start_wei
     assert adapt.stop() == 0
 
 
+def test_the_register_node_only_ever_receives_the_best_checkpoint(
+        sim_bag, graph, start_node, start_adapt, start_weights, tmp_path):
+    """The probe on: a checkpoint is announced only when its probe score beats the best
+    (margin 0 here: the tiny network's scores are near chance and tie often), the rest
+    roll back; the register node ends on the best, the score history is in the folder."""
+    import json
+
+    from std_msgs.msg import String
+
+    from integer_ros.model.checkpoint import checkpoint_id
+
+    out = tmp_path / "adapt_out"
+    params = merge(merge(TINY, OPEN_GUARD), {
+        "model": {"checkpoint": str(start_weights)},
+        "adapt": {"out_dir": str(out), "checkpoint_every": 1, "keep_last": 100},
+        "teacher_student": {"optim": {"lr": 0.01}},  # big steps: scores move both ways
+        "schedule": {"gap_max_s": 1.0, "start_s": 0.5},
+        "probe": {"pairs": 3, "min_span_s": 1.0, "min_reference_inliers": 20, "margin": 0.0,
+                  "num_samples": 1000}})
+    register = start_node(merge(FAST, {"model": {"num_threads": 1},
+                                       "node": {"qos": "reliable", "diagnostics_period": 0.3}}),
+                          "-r", "points:=/register_points")
+    adapt = start_adapt(params)
+    announced: list[str] = []
+    graph.node.create_subscription(String, "/integer_ros/weights",
+                                   lambda m: announced.append(m.data), reliable(10))
+    reg = Recorder(graph.node, lockstep=False, probe=False)
+    diag = Diag(graph, adapt)
+    diag.until(lambda v: True, "the adapt node", READY_S)
+    wait_until(lambda: graph.node.count_subscribers("/integer_ros/weights") >= 2
+               and reg.diagnostics_count > 0, READY_S, "the register node", register)
+    _play(graph, sim_bag)
+    d = diag.until(lambda v: int(v["checkpoints_written"]) >= 1 and int(v["rollbacks"]) >= 1,
+                   "a published and a rolled-back interval", 240)
+    assert int(d["probe_pairs"]) >= 1 and d["probe_best"] != "nan"
+    assert _trigger(graph, "pause").success
+    d = diag.until(lambda v: v["state"].startswith("paused"), "the pause")  # + a WARN
+    wait_until(lambda: announced and announced[-1] == d["last_checkpoint"], 10,
+               "the best's announcement")
+    history = json.loads((out / "scores.json").read_text())
+    published = [r for r in history if r["decision"] == "published"]
+    assert [str(Path(r["checkpoint"]).resolve()) for r in published] == announced
+    best = history[0]["best_score"]
+    assert history[0]["decision"] == "start"
+    for r in history[1:]:  # every announcement a new best; everything else not announced
+        if r["decision"] == "published":
+            assert r["probe_score"] >= best
+            best = r["probe_score"]
+        else:
+            assert r["decision"] in ("rolled back", "kept training", "refused") and (
+                r["checkpoint"] == "")
+        assert r["best_score"] == best
+    assert f"{best:.4f}" == d["probe_best"]
+    assert (out / "scores.csv").read_text().count("\n") == len(history) + 1
+    newest = CheckpointRotation(out, 100).checkpoints()[0]
+    assert str(newest) == d["last_checkpoint"] == announced[-1]
+    wait_until(lambda: reg.run.diagnostics.get("model_id") == checkpoint_id(newest), 30,
+               "the register node on the best", register)
+    assert adapt.stop() == 0 and register.stop() == 0
+    # the shutdown closes the open interval: still only bests in the folder
+    final = json.loads((out / "scores.json").read_text())
+    assert all(r["decision"] != "published" or r["probe_score"] >= best for r in final[
+        len(history):])
+
+
 MODULE = [sys.executable, "-m", "integer_ros", "adapt"]
 SCRIPT = [str(Path(sys.executable).with_name("adapt"))]
 
@@ -251,8 +319,8 @@ SCRIPT = [str(Path(sys.executable).with_name("adapt"))]
      "adapt: error: adapt.checkpoint_every and adapt.keep_last must be >= 1"),
     (MODULE, ["-p", "sti.steps:=3"],  # stage 1 is not the node's
      "adapt: error: unknown config key(s): sti; valid: abcont, adapt, data, deterministic, "
-     "fgc, guard, loss, matching, mds, model, motion_gate, node, pairs, pbsa, sc2pcr, seed, "
-     "teacher_student"),
+     "fgc, guard, loss, matching, mds, model, motion_gate, node, pairs, pbsa, probe, sc2pcr, "
+     "schedule, seed, teacher_student"),
     (SCRIPT, ["-p", "model.checkpoint:=/nonexistent/w.pt"],
      "adapt: error: checkpoint '/nonexistent/w.pt' does not exist (model.checkpoint); use "
      "'default', 'none' or the path of a trained checkpoint"),

@@ -330,7 +330,10 @@ def run_adapt_experiment(opts: ExperimentOptions, log: Callable[[str], None] | N
     with_gt = _has_poses(opts.test_bag)
     ref = None
     if not with_gt:  # before the nodes: the reference needs no weights
-        ref = posefree_reference(opts.test_bag, opts.max_pairs_per_bin, eval_set, opts.bin_by)
+        # the reference's own matching: a scoring override (e.g. fewer samples) is not its
+        ref = posefree_reference(opts.test_bag, opts.max_pairs_per_bin,
+                                 [o for o in eval_set if o.startswith(("data.", "sc2pcr."))],
+                                 opts.bin_by)
         log(f"test bag without poses: {len(ref.pairs)} pairs with an FPFH + SC2-PCR + ICP "
             f"reference ({ref.dropped} dropped: not converged), bins {', '.join(ref.labels())}")
     if opts.score_only is not None:

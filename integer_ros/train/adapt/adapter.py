@@ -38,6 +38,7 @@ from integer_ros.train.adapt.schedule import GapSchedule, interval_health
 from integer_ros.train.data import crop_scan, step_rng, thin_cropped
 
 ADAPT_STREAM = 22  # rng stream of the buffer's pair picks (data.py: 1, 2; step.py: 12)
+PROBE_RETRY_INTERVALS = 10  # not given: an empty probe set is chosen again this often
 NAN = float("nan")
 
 
@@ -82,6 +83,7 @@ class Adapter:
         self.best_score = NAN
         self.best_probe: ProbeScore | None = None
         self.schedule = GapSchedule(cfg.schedule)
+        self._probe_misses = 0
         self.ts, self.accepted, self.resumed_from, self.start_weights = self._start()
 
     # ------------------------------------------------------------------ start / resume
@@ -286,6 +288,9 @@ class Adapter:
         if not p.pairs:
             return "published", "no probe (probe.pairs 0)", None
         if not self.probe:
+            self._probe_misses += 1
+            if self._probe_misses % PROBE_RETRY_INTERVALS == 0:  # the buffer holds new scans
+                self.choose_probe()
             return "kept training", "no probe pair has a trusted FPFH reference", None
         score = score_model(self.probe, self.ts.student, self.cfg, self.device)
         best = self.best_score
