@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "integer_ros"
 # modules outside cli/ that register a verb's arguments themselves; each must really import
 # argparse, so that the list shrinks when one stops
-ARGPARSE_OUTSIDE_CLI = {"integer_ros.ros.tools.adapt_experiment"}
+ARGPARSE_OUTSIDE_CLI: set[str] = set()
 
 
 def modules(root: Path = PACKAGE) -> dict[str, Path]:
@@ -86,7 +86,7 @@ def test_the_package_has_no_import_cycle():
     graph = import_graph(found)
     assert len(found) > 100 and sum(map(len, graph.values())) > 100  # the graph was parsed
     assert graph["integer_ros.cli.main"] >= {"integer_ros.cli.evaluate",
-                                             "integer_ros.ros.tools.adapt_experiment"}
+                                             "integer_ros.cli.adapt_experiment"}
     assert "integer_ros.evaluation.replay" in graph["integer_ros.ros.tools.live_eval"]
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)

@@ -74,11 +74,3 @@ def _print_live(opts, cfg) -> int:
               "see register_node.log")
     print(f"results: {res.out}")
     return 0 if res.node_exit_code == 0 else 1
-
-
-def score_checkpoints(*args, **kwargs) -> dict[str, dict]:
-    """:func:`integer_ros.evaluation.replay.score_checkpoints`, printing a line per
-    checkpoint scored (the progress of the experiment verbs)."""
-    from integer_ros.evaluation.replay import score_checkpoints as score
-
-    return score(*args, report=lambda line: print(line, flush=True), **kwargs)
