@@ -35,8 +35,9 @@ import math
 import torch
 from torch import nn
 
-from integer_ros.model.sparse.maps import (Pairs, downsample_map, downsample_pairs, neighbour_table,
-                          stride1_pairs, upsample_map, upsample_pairs)
+from integer_ros.model.sparse.maps import (Pairs, downsample_coords, downsample_map,
+                                          downsample_pairs, neighbour_table, stride1_pairs,
+                                          upsample_map, upsample_pairs)
 from integer_ros.model.sparse.tensor import (ALGORITHMS, CoordIndex, KernelCache, SparseTensor, VoxelBatch,
                             _check_kernel, coord_index, from_points, kernel_offsets,
                             voxelize_fast)
@@ -44,7 +45,7 @@ from integer_ros.model.sparse.tensor import (ALGORITHMS, CoordIndex, KernelCache
 # The public names of the three sparse modules, importable from here.
 __all__ = ["ALGORITHMS", "CoordIndex", "KernelCache", "Pairs", "SparseBatchNorm", "SparseConv3d",
            "SparseConvTranspose3d", "SparseTensor", "VoxelBatch", "cat_features", "coord_index",
-           "downsample_map", "downsample_pairs", "from_points", "gather_matmul",
+           "downsample_coords", "downsample_map", "downsample_pairs", "from_points", "gather_matmul",
            "kernel_offsets", "neighbour_table", "pair_matmul", "relu", "stride1_pairs",
            "upsample_map", "upsample_pairs", "voxelize_fast"]
 
@@ -208,9 +209,12 @@ class SparseConv3d(nn.Module):
         # matmul beats k**3 tiny ones
         pairs = x.cache.use_pairs(x.feats.device) and self.weight.shape[1] >= _MIN_PAIR_CHANNELS
         if self.stride == 2:
-            coords, table = downsample_map(x, k)
-            feats = (pair_matmul(x.feats, self.weight, downsample_pairs(x, k), len(coords))
-                     if pairs else gather_matmul(x.feats, self.weight, table))
+            if pairs:  # the pairs path needs no table
+                coords = downsample_coords(x, k)
+                feats = pair_matmul(x.feats, self.weight, downsample_pairs(x, k), len(coords))
+            else:
+                coords, table = downsample_map(x, k)
+                feats = gather_matmul(x.feats, self.weight, table)
             out = SparseTensor(feats, coords, x.level + 1, x.cache)
         elif k == 1:
             out = x.replace(x.feats @ self.weight[0])

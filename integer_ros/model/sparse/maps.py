@@ -15,17 +15,29 @@ one sort by ``(tap, row)``.  Three shortcuts keep the searches few:
 
 The pair lists are the same, in the same order, as a dense per-tap lookup would give (per
 tap, output rows ascending), so the convs sum in the same order as before this design.
+
+CPU tensors whose cache says ``maps="numba"`` (the default) build all of this in compiled
+code instead (:mod:`~integer_ros.model.sparse.kernels`): the same tables, pairs and CSR
+sums, entry for entry, several times faster.  The PyTorch builders serve the other
+devices, levels whose coordinates are not in lexicographic order, and the tests as the
+reference.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
+from dataclasses import dataclass
 from itertools import product
 from typing import Sequence
 
+import numpy as np
 import torch
 
-from integer_ros.model.sparse.tensor import SparseTensor, _check_kernel, coord_index, hits_table
+from integer_ros.errors import CloudFormatError
+from integer_ros.model.sparse import kernels
+from integer_ros.model.sparse.tensor import (_MARGIN, SparseTensor, _check_kernel, coord_index,
+                                             hits_table)
 
 
 class Pairs(list):
@@ -39,11 +51,12 @@ class Pairs(list):
     taps in list order.
     """
 
-    __slots__ = ("_sums",)
+    __slots__ = ("_sums", "compiled")
 
-    def __init__(self, entries=()) -> None:
+    def __init__(self, entries=(), compiled: bool = False) -> None:
         super().__init__(entries)
         self._sums: dict[tuple, torch.Tensor] = {}
+        self.compiled = compiled  # the CSR is built by the compiled kernel
 
     def num_pairs(self) -> int:
         """Pairs over all taps: the rows of the stacked per-pair products."""
@@ -53,8 +66,30 @@ class Pairs(list):
         """``(num_rows, num_pairs)`` CSR of ones: row r sums the stacked pairs into output r."""
         key = (num_rows, dtype)
         if key not in self._sums:
-            self._sums[key] = _csr_sum([o for _, _, o in self], num_rows, dtype)
+            build = _csr_sum_compiled if self.compiled else _csr_sum
+            self._sums[key] = build([o for _, _, o in self], num_rows, dtype)
         return self._sums[key]
+
+
+def _csr_sum_compiled(rows: list[torch.Tensor], num_rows: int, dtype: torch.dtype
+                      ) -> torch.Tensor:
+    """:func:`_csr_sum` with its structure built by :func:`kernels.csr_structure`."""
+    stacked = torch.cat(rows) if rows else torch.zeros(0, dtype=torch.int64)
+    crow, cols = kernels.csr_structure(stacked.numpy(), np.array([len(r) for r in rows]),
+                                       num_rows)
+    return _csr_tensor(torch.from_numpy(crow), torch.from_numpy(cols), num_rows, dtype)
+
+
+def _csr_tensor(crow: torch.Tensor, cols: torch.Tensor, num_rows: int, dtype: torch.dtype
+                ) -> torch.Tensor:
+    """CSR ``(num_rows, P)`` of ones; int32 indices take the MKL kernel on CPU (3x faster
+    than int64 here)."""
+    index_dtype = torch.int32 if len(cols) < 2**31 else torch.int64
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "CSR support is in beta state"
+        return torch.sparse_csr_tensor(crow.to(index_dtype), cols.to(index_dtype),
+                                       torch.ones(len(cols), dtype=dtype, device=cols.device),
+                                       size=(num_rows, len(cols)), check_invariants=False)
 
 
 def _csr_sum(rows: list[torch.Tensor], num_rows: int, dtype: torch.dtype) -> torch.Tensor:
@@ -80,11 +115,7 @@ def _csr_sum(rows: list[torch.Tensor], num_rows: int, dtype: torch.dtype) -> tor
         start += len(r)
     if not torch.equal(free, crow[1:]):
         raise ValueError("a row receives two pairs of one tap: not a kernel map")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "CSR support is in beta state"
-        return torch.sparse_csr_tensor(crow.to(index_dtype), cols,
-                                       torch.ones(len(stacked), dtype=dtype, device=device),
-                                       size=(num_rows, len(stacked)), check_invariants=False)
+    return _csr_tensor(crow, cols, num_rows, dtype)
 
 
 Hits = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
@@ -93,6 +124,71 @@ Hits = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
 _UP_TAP_ORDER = [kx * 9 + ky * 3 + kz
                  for bits in product((0, 1), repeat=3)
                  for kx, ky, kz in product(*[(1,) if b == 0 else (0, 2) for b in bits])]
+
+
+@dataclass
+class _Level:
+    """A level's coordinates for the compiled builders: keys in the widened box (as
+    :class:`~integer_ros.model.sparse.tensor.CoordIndex` encodes them), ascending."""
+
+    coords: np.ndarray  # (M, 4) int64
+    keys: np.ndarray  # (M,) int64, strictly ascending
+    lo: np.ndarray  # (4,) box corner
+    strides: np.ndarray  # (4,) row-major strides of [b, x, y, z]
+
+
+def _compiled_level(x: SparseTensor) -> _Level | None:
+    """The compiled index of ``x``'s level, or None where the PyTorch builders run."""
+    if x.cache.maps != "numba" or x.coords.device.type != "cpu" or len(x) == 0:
+        return None
+
+    def build() -> _Level | bool:
+        coords = np.ascontiguousarray(x.coords.numpy(), dtype=np.int64)
+        margin = np.array([0, _MARGIN, _MARGIN, _MARGIN])
+        lo, hi = coords.min(0) - margin, coords.max(0) + margin
+        size = (hi - lo + 1).tolist()
+        if math.prod(size) >= 2**62:
+            raise CloudFormatError(f"cloud extent of {size} cells is too large to index")
+        strides = np.array([size[1] * size[2] * size[3], size[2] * size[3], size[3], 1])
+        keys, rising = kernels._level_keys(coords, lo, strides)
+        return _Level(coords, keys, lo, strides) if rising else False
+
+    level = x.cache.get((x.level, 0, "level"), build)
+    return level or None  # type: ignore[return-value]
+
+
+def _grouped(counts: np.ndarray, ins: np.ndarray, outs: np.ndarray,
+             swap: bool = False) -> dict[int, tuple[torch.Tensor, torch.Tensor]]:
+    """``{tap: (input rows, output rows)}`` of the non-empty taps of grouped pairs."""
+    n = counts.tolist()
+    a, b = torch.from_numpy(ins).split(n), torch.from_numpy(outs).split(n)
+    return {t: ((o, i) if swap else (i, o)) for t, (i, o, c) in enumerate(zip(a, b, n)) if c}
+
+
+def _compiled_half(x: SparseTensor, kernel_size: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Compiled pairs of the first half of a stride-1 kernel's offsets, or None."""
+    level = _compiled_level(x)
+    if level is None:
+        return None
+    _check_kernel(kernel_size)
+    s1, s2 = int(level.strides[1]), int(level.strides[2])
+    return x.cache.get((x.level, kernel_size, "c_half"), lambda: kernels.stride1_half(
+        level.keys, s1, s2, kernel_size // 2))  # type: ignore[return-value]
+
+
+def _compiled_down(x: SparseTensor, kernel_size: int) -> tuple | None:
+    """Compiled ``(coarse coords, counts, fine ins, coarse outs)`` of a stride-2 conv."""
+    level = _compiled_level(x)
+    if level is None or kernel_size != 3:
+        return None
+
+    def build() -> tuple:
+        coarse, counts, ins, outs = kernels.downsample(level.coords, level.keys, level.lo,
+                                                       level.strides)
+        return torch.from_numpy(coarse), counts, ins, outs
+
+    return x.cache.get((x.level, 3, "c_down"), build)  # type: ignore[return-value]
 
 
 def _sub_kernel_taps(big: int, small: int, device: torch.device) -> torch.Tensor:
@@ -132,6 +228,11 @@ def _half_neighbours(x: SparseTensor, kernel_size: int) -> torch.Tensor:
 def neighbour_table(x: SparseTensor, kernel_size: int) -> torch.Tensor:
     """Stride-1 table ``(M, k**3)``: row of the voxel at each offset, ``M`` if empty."""
     def build() -> torch.Tensor:
+        level = _compiled_level(x)
+        if level is not None:
+            _check_kernel(kernel_size)
+            return torch.from_numpy(kernels.stride1_table(
+                level.keys, int(level.strides[1]), int(level.strides[2]), kernel_size // 2))
         rows, taps, found = _half_hits(x, kernel_size)
         m, k = len(x), kernel_size**3
         table = hits_table(rows, taps, found, m, k, m).view(-1)
@@ -162,6 +263,12 @@ def _down_hits(x: SparseTensor, kernel_size: int) -> tuple[torch.Tensor, Hits]:
     return x.cache.get((x.level, kernel_size, "down_hits"), build)  # type: ignore[return-value]
 
 
+def downsample_coords(x: SparseTensor, kernel_size: int = 3) -> torch.Tensor:
+    """Coarser voxels of a stride-2 conv, as :func:`downsample_map` gives them."""
+    down = _compiled_down(x, kernel_size)
+    return down[0] if down is not None else _down_hits(x, kernel_size)[0]
+
+
 def downsample_map(x: SparseTensor, kernel_size: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
     """Coarser voxels of a stride-2 conv and its table.
 
@@ -170,6 +277,11 @@ def downsample_map(x: SparseTensor, kernel_size: int = 3) -> tuple[torch.Tensor,
         table: ``(M_out, k**3)`` row of the fine voxel ``2 * o + d``, ``M_in`` if empty.
     """
     def build() -> tuple[torch.Tensor, torch.Tensor]:
+        down = _compiled_down(x, kernel_size)
+        if down is not None:
+            coords, counts, ins, outs = down
+            return coords, torch.from_numpy(kernels.pairs_table(counts, ins, outs, len(coords),
+                                                                27, len(x)))
         coords, hits = _down_hits(x, kernel_size)
         return coords, hits_table(*hits, len(coords), kernel_size**3, len(x))
 
@@ -263,9 +375,14 @@ def stride1_pairs(x: SparseTensor, kernel_size: int) -> Pairs:
     """Pairs of a stride-1 conv, the centre (identity) tap left out."""
     def build() -> Pairs:
         half = kernel_size**3 // 2
-        first = _pairs_from_hits(*_half_hits(x, kernel_size), len(x), half)
+        compiled = _compiled_half(x, kernel_size)
+        if compiled is not None:
+            first = [(t, i, o) for t, (i, o) in _grouped(*compiled).items()]
+        else:
+            first = _pairs_from_hits(*_half_hits(x, kernel_size), len(x), half)
         # tap t reads row i into row o, so the mirrored tap reads row o into row i
-        return Pairs(first + [(2 * half - t, o, i) for t, i, o in first])
+        return Pairs(first + [(2 * half - t, o, i) for t, i, o in first],
+                     compiled=compiled is not None)
 
     return x.cache.get((x.level, kernel_size, "s1_pairs"), build)  # type: ignore[return-value]
 
@@ -273,6 +390,10 @@ def stride1_pairs(x: SparseTensor, kernel_size: int) -> Pairs:
 def downsample_pairs(x: SparseTensor, kernel_size: int = 3) -> Pairs:
     """Pairs of a stride-2 conv (input rows are fine, output rows coarse)."""
     def build() -> Pairs:
+        down = _compiled_down(x, kernel_size)
+        if down is not None:
+            return Pairs([(t, i, o) for t, (i, o) in _grouped(*down[1:]).items()],
+                         compiled=True)
         coords, hits = _down_hits(x, kernel_size)
         return _pairs_from_hits(*hits, len(coords), kernel_size**3)
 
@@ -287,6 +408,12 @@ def upsample_pairs(x: SparseTensor, out: SparseTensor) -> Pairs:
     Other targets are looked up through :func:`upsample_map`.
     """
     def build() -> Pairs:
+        compiled = x.cache.peek((out.level, 3, "c_down"))
+        if compiled is not None and compiled[0] is x.coords:
+            # fine 2 o + d rises with coarse o, so each tap's fine rows stay ascending
+            turned = _grouped(*compiled[1:], swap=True)
+            return Pairs([(t, *turned[t]) for t in _UP_TAP_ORDER if t in turned],
+                         compiled=True)
         down = x.cache.peek((out.level, 3, "down_hits"))
         if down is not None and down[0] is x.coords:
             coarse, taps, fine = down[1]

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from integer_ros.errors import CloudFormatError
+from integer_ros.model.sparse import kernels
 from integer_ros.registration.preprocess import voxel_key
 
 # Queries built from a level's own coordinates stay inside its key box when they move at
@@ -30,12 +31,18 @@ class KernelCache:
 
     Args:
         algorithm: ``"pairs"``, ``"table"`` or ``"auto"`` (pairs on CPU, table elsewhere).
+        maps: who builds the maps of CPU tensors: ``"numba"`` (compiled,
+            :mod:`~integer_ros.model.sparse.kernels`) or ``"torch"`` (the PyTorch
+            builders, which also serve every other device); ``None`` takes
+            :func:`~integer_ros.model.sparse.kernels.default_backend`.  Both give the
+            same maps.
     """
 
-    def __init__(self, algorithm: str = "auto") -> None:
+    def __init__(self, algorithm: str = "auto", maps: str | None = None) -> None:
         if algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm '{algorithm}': use one of {', '.join(ALGORITHMS)}")
         self.algorithm = algorithm
+        self.maps = kernels.check_backend(maps or kernels.default_backend())
         self._maps: dict[tuple, object] = {}
 
     def use_pairs(self, device: torch.device) -> bool:
@@ -245,10 +252,13 @@ class VoxelBatch:
         return [feats[a:b] for a, b in zip(self.offsets[:-1], self.offsets[1:])]
 
 
-def voxelize_fast(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+def voxelize_fast(points: np.ndarray, voxel_size: float, backend: str | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Same voxels and representatives as :func:`integer_ros.registration.preprocess.voxelize`.
 
-    Sorts one int64 key per point instead of rows, which is several times faster.
+    Works on one int64 key per point instead of rows, which is several times faster;
+    ``backend`` ``"numba"`` (default where importable) hashes the keys and sorts only
+    the unique ones, ``"torch"`` sorts them all with ``np.unique``.
 
     Returns:
         coords: ``(M, 3) int64`` unique voxels, lexicographic order.
@@ -261,17 +271,21 @@ def voxelize_fast(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np
     if len(points) == 0:
         return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
     q = np.floor(points / voxel_size).astype(np.int64)  # same expression as voxelize()
-    key = voxel_key(q)
+    compiled = kernels.check_backend(backend or kernels.default_backend()) == "numba"
+    key = kernels.voxel_key(q) if compiled else voxel_key(q)
     if key is None:
         size = q.max(0) - q.min(0) + 1
         raise CloudFormatError(f"cloud extent of {size.tolist()} voxels is too large")
-    _, first = np.unique(key, return_index=True)  # stable: first occurrence
+    if compiled:
+        _, first = kernels.first_of_each_key(key)
+    else:
+        _, first = np.unique(key, return_index=True)  # stable: first occurrence
     return q[first], first
 
 
 def from_points(points_list: Sequence[np.ndarray], voxel_size: float,
                 device: torch.device | str = "cpu", in_channels: int = 1,
-                algorithm: str = "auto") -> VoxelBatch:
+                algorithm: str = "auto", maps: str | None = None) -> VoxelBatch:
     """Voxelise clouds into one batched level-0 tensor with ones as features.
 
     Args:
@@ -280,16 +294,18 @@ def from_points(points_list: Sequence[np.ndarray], voxel_size: float,
         device: where the tensor lives.
         in_channels: width of the ones feature.
         algorithm: conv execution of this pass (:class:`KernelCache`).
+        maps: who voxelises and builds the kernel maps (:class:`KernelCache`).
 
     Raises:
         CloudFormatError: a cloud is not ``(N, 3)`` or not finite.
     """
     if voxel_size <= 0:
         raise ValueError("voxel_size must be > 0")
+    cache = KernelCache(algorithm, maps)
     coords, keypoints, point_index, counts = [], [], [], [0]
     for b, pts in enumerate(points_list):
         pts = np.asarray(pts)
-        vox, first = voxelize_fast(pts, voxel_size)
+        vox, first = voxelize_fast(pts, voxel_size, cache.maps)
         coords.append(np.concatenate([np.full((len(vox), 1), b, np.int64), vox], axis=1))
         keypoints.append(pts[first].astype(np.float32, copy=False))
         point_index.append(first)
@@ -297,6 +313,6 @@ def from_points(points_list: Sequence[np.ndarray], voxel_size: float,
     all_coords = np.concatenate(coords) if coords else np.zeros((0, 4), np.int64)
     coords_t = torch.from_numpy(all_coords).to(device)  # (M, 4), sorted by (b, x, y, z)
     feats = torch.ones(len(coords_t), in_channels, device=device)
-    return VoxelBatch(SparseTensor(feats, coords_t, cache=KernelCache(algorithm)),
+    return VoxelBatch(SparseTensor(feats, coords_t, cache=cache),
                       keypoints, point_index,
                       np.cumsum(counts))
