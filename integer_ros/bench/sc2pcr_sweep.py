@@ -6,12 +6,15 @@ anywhere in the scene.  The estimator runs with the KITTI defaults of
 :class:`~integer_ros.config.SC2PCRConfig` (``max_correspondences`` 8000: no subsampling
 up to 8000).  Issue 7's targets: 2000 correspondences <= 30 ms, 8000 <= 150 ms; ``ok``
 says whether the pose was recovered (the evaluation's RTE < 2 m, RRE < 5 deg).
+With ``--baseline`` a ``cpu-baseline`` column runs the SC2 product the way it ran before
+the packed-bit kernel (:mod:`~integer_ros.bench.kernels`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from integer_ros.bench import kernels
 from integer_ros.bench.common import devices, parse_sizes, time_runs
 
 SIZES = (500, 1000, 2000, 4000, 8000)
@@ -62,14 +65,18 @@ def bench_size(n: int, repeats: int, device: str, warmup: int = 1) -> dict:
 
 def run(args) -> dict:
     sizes = parse_sizes(getattr(args, "correspondences", None), SIZES, "correspondences")
-    devs = devices()
+    columns = [(dev, dev, "new") for dev in devices()]
+    if getattr(args, "baseline", False):
+        columns.insert(1, ("cpu-baseline", "cpu", "baseline"))
+    devs = [c for c, _, _ in columns]
     rows = []
     for n in sizes:
         row = {"correspondences": n, "target_ms": TARGETS_MS.get(n)}
-        for dev in devs:
-            row[dev] = bench_size(n, args.repeats, dev)
+        for col, dev, variant in columns:
+            with kernels.variant(variant):
+                row[col] = bench_size(n, args.repeats, dev)
             if row["target_ms"] is not None:
-                row[dev]["meets_target"] = row[dev]["median_ms"] <= row["target_ms"]
+                row[col]["meets_target"] = row[col]["median_ms"] <= row["target_ms"]
         rows.append(row)
     return {"rows": rows, "devices": devs, "inlier_ratio": INLIER_RATIO, "seed": SEED}
 

@@ -15,6 +15,9 @@ Stages, on KITTI-size scans (real when present, see :func:`~.common.load_scans`)
   total        Registrator.register(source, target), raw scans in, per pair
 
 Run ``k`` uses the pair of frames ``(k, k + 1)`` (on the 11 real scans: ``k`` modulo 10).
+With ``--baseline`` a ``cpu-baseline`` column times the same stages with the kernels of
+:mod:`~integer_ros.bench.kernels`'s baseline (pure-PyTorch maps, GEMM SC2 product), runs
+of the two interleaved so that load on the machine hits both alike.
 """
 
 from __future__ import annotations
@@ -24,8 +27,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from integer_ros.bench.common import (bench_model, bench_registrator, consecutive, devices, frame_count,
-                     load_scans, resize, stats_ms)
+from integer_ros.bench import kernels
+from integer_ros.bench.common import (bench_model, bench_registrator, consecutive, devices,
+                                      frame_count, load_scans, resize, stats_ms)
 
 STAGES = ("decode", "preprocess", "voxelise", "kernel maps", "backbone", "matching",
           "sc2pcr", "total")
@@ -102,9 +106,12 @@ def _pair_stages(reg, src, tgt, device, sync) -> dict:
     return out
 
 
-def bench_device(device: str, repeats: int, points: int, source: str, warmup: int = 1
-                 ) -> dict:
-    """Per-stage statistics on ``device``: ``{stage: stats_ms}``, plus the setup used."""
+def bench_device(device: str, repeats: int, points: int, source: str, warmup: int = 1,
+                 variants: tuple[str, ...] = ("new",)) -> dict:
+    """Per-stage statistics on ``device``: ``{variant: {stage: stats_ms}}``, plus the setup.
+
+    Each run times every variant on the same pair, one after the other.
+    """
     from integer_ros.bench.common import synchronize
 
     model, mcfg, weights = bench_model(device)
@@ -114,43 +121,55 @@ def bench_device(device: str, repeats: int, points: int, source: str, warmup: in
     frames = sorted({f for p in picks for f in p})
     scans = load_scans(source, frames)
     clouds = {f: resize(c, points, seed=f) for f, c in zip(frames, scans.clouds)}
-    times: dict[str, list[float]] = {s: [] for s in STAGES}
+    times = {v: {s: [] for s in STAGES} for v in variants}
 
     def sync() -> None:
         synchronize(device)
 
     for k, (ta, fb) in enumerate(picks):
         a, b = clouds[ta], clouds[fb]
-        sa, fa, ka = _scan_stages(model, a, reg, device, sync)
-        sb, fb, kb = _scan_stages(model, b, reg, device, sync)
-        sp = _pair_stages(reg, (fa, ka), (fb, kb), device, sync)
-        t0 = time.perf_counter()
-        reg.register(b, a)
-        sync()
-        total = time.perf_counter() - t0
-        if k < warmup:
-            continue
-        for s in STAGES:
-            if s in sp:
-                times[s].append(sp[s])
-            elif s == "total":
-                times[s].append(total)
-            else:
-                times[s] += [sa[s], sb[s]]
-    return {"stats": {s: stats_ms(v) for s, v in times.items()}, "weights": weights,
+        for v in variants:
+            with kernels.variant(v):
+                sa, fa, ka = _scan_stages(model, a, reg, device, sync)
+                sb, fb_, kb = _scan_stages(model, b, reg, device, sync)
+                sp = _pair_stages(reg, (fa, ka), (fb_, kb), device, sync)
+                t0 = time.perf_counter()
+                reg.register(b, a)
+                sync()
+                total = time.perf_counter() - t0
+            if k < warmup:
+                continue
+            for s in STAGES:
+                if s in sp:
+                    times[v][s].append(sp[s])
+                elif s == "total":
+                    times[v][s].append(total)
+                else:
+                    times[v][s] += [sa[s], sb[s]]
+    return {"stats": {v: {s: stats_ms(t) for s, t in tv.items()} for v, tv in times.items()},
+            "weights": weights,
             "widths": {"channels": list(mcfg.channels), "tr_channels": list(mcfg.tr_channels)},
             "scans": scans.source, "points_mean": float(np.mean([len(c) for c in clouds.values()])),
             "num_samples": reg.cfg.matching.num_samples}
 
 
 def run(args) -> dict:
-    """The section's figures: one column per device (cuda only where available)."""
-    per_dev = {dev: bench_device(dev, args.repeats, args.points, args.scan_source)
-               for dev in devices()}
+    """The section's figures: one column per device (cuda only where available), and a
+    ``cpu-baseline`` column with ``--baseline``."""
+    baseline = bool(getattr(args, "baseline", False))
+    per_dev = {}
+    for dev in devices():
+        variants = ("new", "baseline") if baseline and dev == "cpu" else ("new",)
+        per_dev[dev] = bench_device(dev, args.repeats, args.points, args.scan_source,
+                                    variants=variants)
+    columns = {}
+    for dev, r in per_dev.items():
+        for v, stats in r["stats"].items():
+            columns[dev if v == "new" else f"{dev}-{v}"] = stats
     first = next(iter(per_dev.values()))
-    rows = [{"stage": s, "per": PER.get(s, "scan"),
-             **{dev: r["stats"][s] for dev, r in per_dev.items()}} for s in STAGES]
-    return {"rows": rows, "devices": list(per_dev), "weights": first["weights"],
+    rows = [{"stage": s, "per": PER.get(s, "scan"), **{c: st[s] for c, st in columns.items()}}
+            for s in STAGES]
+    return {"rows": rows, "devices": list(columns), "weights": first["weights"],
             "widths": first["widths"], "scans": first["scans"],
             "points_mean": first["points_mean"], "num_samples": first["num_samples"]}
 
@@ -165,4 +184,12 @@ def format_lines(res: dict) -> list[str]:
     for r in res["rows"]:
         lines.append(f"{r['stage']:<12} {r['per']:<5}" + "".join(
             f" {r[d]['median_ms']:>13.1f} {r[d]['p95_ms']:>13.1f}" for d in devs))
+    if "cpu-baseline" in devs:
+        lines.append("cpu-baseline / cpu (median): " + ", ".join(
+            f"{r['stage']} {_ratio(r['cpu-baseline'], r['cpu'])}" for r in res["rows"]))
     return lines
+
+
+def _ratio(before: dict, after: dict) -> str:
+    return (f"{before['median_ms'] / after['median_ms']:.1f}x" if after["median_ms"] > 0
+            else "-")

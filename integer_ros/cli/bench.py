@@ -40,8 +40,16 @@ def add_verbs(sub) -> None:
                    "or all (default: sim)")
     p.add_argument("--repeats", type=int, default=5,
                    help="timed runs per figure (median and p95 over them; default 5)")
-    p.add_argument("--threads", type=int, default=0,
-                   help="torch intra-op threads (default: torch's default)")
+    p.add_argument("--threads", default="0",
+                   help="torch intra-op threads, or a comma list (e.g. 1,2) to run the "
+                        "sections once per count (default: torch's default)")
+    p.add_argument("--baseline", action="store_true",
+                   help="stages, sc2pcr: add a cpu-baseline column timed with the pure-PyTorch "
+                        "kernel maps and the GEMM SC2 product, interleaved with the default "
+                        "kernels (before/after in one run)")
+    p.add_argument("--cpu-isa", choices=("native", "avx2", "avx512"), default="native",
+                   help="cap oneDNN and MKL at this instruction set; avx2/avx512 also keep "
+                        "the SC2 product off AMX (what a CPU without AMX runs)")
     p.add_argument("--scan-source", choices=("auto", "real", "sim"), default="auto",
                    help="auto: ../shared/data/kitti_real_11 when present, else simulated "
                         "HDL-64E scans")
@@ -71,13 +79,26 @@ def add_verbs(sub) -> None:
 def machine() -> dict:
     import torch
 
-    info = {"machine": platform.machine(), "cpus": os.cpu_count(),
+    from integer_ros.bench.kernels import in_use
+
+    info = {"cpu": None, "machine": platform.machine(), "cpus": os.cpu_count(),
             "python": platform.python_version(), "torch": torch.__version__,
             "torch_threads": torch.get_num_threads(),
             "load_avg_1m": round(os.getloadavg()[0], 2)}
+    kernels = in_use()
+    info["cpu"] = kernels.pop("cpu_model")
+    info.update(kernels)
     if torch.cuda.is_available():
         info["cuda"] = torch.cuda.get_device_name(0)
     return info
+
+
+def _thread_counts(text: str) -> list[int] | None:
+    try:
+        counts = [int(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        return None
+    return counts if counts and min(counts) >= 0 else None
 
 
 def _wanted(text: str) -> list[str] | None:
@@ -96,22 +117,35 @@ def run_bench(args: argparse.Namespace) -> int:
     wanted = _wanted(args.sections)
     if wanted is None:
         return 2
-    if args.repeats < 1 or args.threads < 0 or args.points < 0 or args.pairs < 1:
-        print("integer-ros bench: --repeats and --pairs must be >= 1, --threads and --points "
-              ">= 0")
+    counts = _thread_counts(args.threads)
+    if args.repeats < 1 or counts is None or args.points < 0 or args.pairs < 1:
+        print("integer-ros bench: --repeats and --pairs must be >= 1, --threads (a comma "
+              "list) and --points >= 0")
         return 2
-    if args.threads:
-        import torch
+    from integer_ros.bench.kernels import apply_isa
 
-        torch.set_num_threads(args.threads)
-    out = {"machine": machine(), "repeats": args.repeats}
-    print("machine: " + ", ".join(f"{k} {v}" for k, v in out["machine"].items())
-          + f"; median and p95 over {args.repeats} runs")
-    for name in wanted:
-        mod = importlib.import_module(f"integer_ros.bench.{MODULES[name]}")
-        out[name] = res = mod.run(args)
-        print(f"\n[{name}]")
-        print("\n".join(mod.format_lines(res)))
-        if args.json:  # after every section: a long run killed midway keeps what it has
-            args.json.write_text(json.dumps(out, indent=2, default=float))
+    apply_isa(args.cpu_isa)  # before torch loads oneDNN and MKL
+    import torch
+
+    out = {"repeats": args.repeats}
+    for i, n in enumerate(counts):
+        if n:
+            torch.set_num_threads(n)
+        args.threads = n  # the sections read one count
+        info = machine()
+        out.setdefault("machine", info)
+        print(("" if i == 0 else "\n") + "machine: "
+              + ", ".join(f"{k} {v}" for k, v in info.items())
+              + f"; median and p95 over {args.repeats} runs")
+        for name in wanted:
+            mod = importlib.import_module(f"integer_ros.bench.{MODULES[name]}")
+            res = mod.run(args)
+            if len(counts) == 1:
+                out[name] = res
+            else:
+                out.setdefault(name, {"by_threads": {}})["by_threads"][str(n)] = res
+            print(f"\n[{name}]" + (f" {n} threads" if len(counts) > 1 else ""))
+            print("\n".join(mod.format_lines(res)))
+            if args.json:  # after every section: a long run killed midway keeps what it has
+                args.json.write_text(json.dumps(out, indent=2, default=float))
     return 0

@@ -82,13 +82,14 @@ def test_far_from_origin_float64_input():
 
 
 def test_matmul_dtype_does_not_change_the_answer(monkeypatch):
-    """CPUs with AMX run the SC2 matmul in bfloat16, others in float32: same pose."""
-    import integer_ros.registration.sc2pcr.estimator as module
+    """CPUs with AMX run the SC2 product in int8 (rounded to bfloat16), others exact: same
+    pose."""
+    from integer_ros.registration.sc2pcr.estimator import SC2_KERNEL_ENV
 
     src, tgt, T_gt, _ = make_problem(13, n=2000, inlier_ratio=0.3)  # counts > 256
     results = []
-    for dtype in (torch.float32, torch.bfloat16):
-        monkeypatch.setattr(module, "_hard_dtype", lambda device, dtype=dtype: dtype)
+    for kernel in ("float32", "int8"):
+        monkeypatch.setenv(SC2_KERNEL_ENV, kernel)
         results.append(sc2pcr(src, tgt))
     for res in results:
         rre, rte = transform_errors(res.T_target_source, T_gt)

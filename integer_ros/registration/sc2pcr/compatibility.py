@@ -9,7 +9,10 @@ instead of a second sweep over it.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
+
+from integer_ros.registration.sc2pcr import bits
 
 # Rows of the (N, N) matrices built per block: 256 K elements (1 MB of float32 per
 # temporary) keep the ~9 element-wise passes of a block in L2; 4x larger blocks measured
@@ -39,7 +42,8 @@ def _augmented(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 def compatibility(src: torch.Tensor, tgt: torch.Tensor, d_thr: float,
                   out: torch.Tensor | None = None,
-                  hard: torch.Tensor | None = None) -> torch.Tensor:
+                  hard: torch.Tensor | None = None,
+                  col_bits: np.ndarray | None = None) -> torch.Tensor:
     """Soft spatial compatibility ``clamp(1 - d^2 / d_thr^2, 0)``,
     ``d_ij = | |x_i - x_j| - |y_i - y_j| |``.
 
@@ -54,6 +58,9 @@ def compatibility(src: torch.Tensor, tgt: torch.Tensor, d_thr: float,
         hard: optional ``(N, N)`` buffer (any dtype) that receives the hard
             compatibility ``d < d_thr`` as 0/1, block by block while the soft block is
             still in cache (what :func:`hard_compatibility_` computes afterwards).
+        col_bits: optional zeroed ``(N, ceil(N / 64)) uint64`` array (CPU) that receives
+            the hard compatibility packed by columns, block by block
+            (:mod:`integer_ros.registration.sc2pcr.bits`).
 
     Returns:
         ``(N, N) float32`` soft compatibility; it is > 0 exactly where ``d < d_thr``.
@@ -76,6 +83,8 @@ def compatibility(src: torch.Tensor, tgt: torch.Tensor, d_thr: float,
         block.clamp_(min=0.0)
         if hard is not None:
             torch.gt(block, 0.0, out=hard[r0:r1])  # 0/1 in hard's dtype
+        if col_bits is not None:
+            bits.pack_columns_(block, col_bits, r0)
     return soft
 
 

@@ -20,6 +20,7 @@ fits in :mod:`integer_ros.registration.sc2pcr.pose_fit`, and every piece is impo
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from integer_ros.registration.sc2pcr import bits
 from integer_ros.registration.sc2pcr.compatibility import (_gather, compatibility, consensus_sets, consensus_weights,
                             hard_compatibility_, leading_eigenvector,
                             second_order_compatibility)
@@ -155,19 +157,48 @@ def select_seeds(points: torch.Tensor, scores: torch.Tensor, radius: float,
 
 # --------------------------------------------------------------------------- estimator
 
-def _hard_dtype(device: torch.device) -> torch.dtype:
-    """Dtype of the 0/1 matrix in the SC2 matmul.
+SC2_KERNELS = ("auto", "bits", "int8", "float32")
+# Which SC2 product runs; ``auto`` unless set (the bench sets it to compare them).
+SC2_KERNEL_ENV = "INTEGER_ROS_SC2_KERNEL"
 
-    CPUs with AMX multiply int8 (and bfloat16) many times faster than float32; there the
-    int8 counts are rounded to bfloat16 (:func:`second_order_compatibility`), exact up
-    to 256 shared neighbours and within 0.4 % above, which only reorders near-ties in
-    the top-k1 choice.  Elsewhere float32 (exact counts).
+
+def amx_available() -> bool:
+    """Whether the int8 GEMM can take AMX tiles: the CPU has them and oneDNN is not
+    capped below them (``$ONEDNN_MAX_CPU_ISA``)."""
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    cap = os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper()
+    return bool(amx is not None and amx()) and (not cap or "AMX" in cap or cap == "ALL")
+
+
+def sc2_kernel(device: torch.device) -> str:
+    """How the SC2 product is computed on ``device``.
+
+    - ``int8``: CPUs with AMX multiply int8 many times faster than float32; the int8
+      counts are rounded to bfloat16 (:func:`second_order_compatibility`), exact up to
+      256 shared neighbours and within 0.4 % above, which only reorders near-ties in
+      the top-k1 choice;
+    - ``bits``: other CPUs: popcounts of packed bits (:mod:`.bits`), the exact counts
+      of the float32 GEMM at a fraction of its cost;
+    - ``float32``: GPUs (and CPUs without numba): the GEMM, exact counts.
+
+    ``$INTEGER_ROS_SC2_KERNEL`` picks one on the CPU (``int8`` runs anywhere, fast only
+    with AMX).
     """
-    if device.type == "cpu":
-        amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
-        if amx is not None and amx():
-            return torch.int8
-    return torch.float32
+    if device.type != "cpu":
+        return "float32"
+    wanted = os.environ.get(SC2_KERNEL_ENV, "auto").strip().lower() or "auto"
+    if wanted not in SC2_KERNELS:
+        raise ValueError(f"${SC2_KERNEL_ENV}={wanted!r}: use one of {', '.join(SC2_KERNELS)}")
+    if wanted == "auto":
+        wanted = "int8" if amx_available() else "bits"
+    if wanted == "bits" and not bits.AVAILABLE:
+        return "float32"
+    return wanted
+
+
+def _hard_dtype(device: torch.device) -> torch.dtype:
+    """Dtype of the 0/1 matrix in the SC2 GEMM (int8 or float32, :func:`sc2_kernel`)."""
+    return torch.int8 if sc2_kernel(device) == "int8" else torch.float32
 
 
 class _Workspace(threading.local):
@@ -180,6 +211,16 @@ class _Workspace(threading.local):
 
     def __init__(self) -> None:
         self.buffers: dict[str, torch.Tensor] = {}
+        self.packed: np.ndarray | None = None
+
+    def col_bits(self, n: int) -> np.ndarray:
+        """A zeroed ``(n, words(n)) uint64`` array for the packed hard columns."""
+        size = n * bits.words(n)
+        if self.packed is None or self.packed.size < size:
+            self.packed = np.empty(size, np.uint64)
+        out = self.packed[:size].reshape(n, bits.words(n))
+        out.fill(0)
+        return out
 
     def matrix(self, name: str, n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
         if device.type != "cpu":
@@ -278,24 +319,27 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     """Best refined transform of centred float32 correspondences, the seed count and
     up to ``alternatives`` refined distinct runners-up."""
     n = len(src)
-    device, hard_dtype = src.device, _hard_dtype(src.device)
-    # a separate 0/1 matrix is written with the soft one; a float32 one is the soft
-    # matrix itself, rounded up in place once the eigenvector is known
-    hard = None if hard_dtype == torch.float32 else _workspace.matrix(
-        "hard", n, hard_dtype, device)
-    soft = compatibility(src, tgt, cfg.d_thr, hard=hard,
+    device, kernel = src.device, sc2_kernel(src.device)
+    # int8: a separate 0/1 matrix is written with the soft one; bits: the packed columns
+    # are; float32: the soft matrix itself is rounded up in place after the eigenvector
+    hard = _workspace.matrix("hard", n, torch.int8, device) if kernel == "int8" else None
+    col_bits = _workspace.col_bits(n) if kernel == "bits" else None
+    soft = compatibility(src, tgt, cfg.d_thr, hard=hard, col_bits=col_bits,
                          out=_workspace.matrix("soft", n, torch.float32, device))  # (N, N)
     clock.lap("compatibility")
     scores = leading_eigenvector(soft, cfg.power_iters, cfg.power_tol)  # (N,)
     clock.lap("eigenvector")
-    if hard is None:
+    if kernel == "float32":
         hard = hard_compatibility_(soft)  # (N, N); soft is spent
-    del soft
     clock.lap("hard")
     seeds = select_seeds(src, scores, cfg.nms_radius, max(1, int(n * cfg.seed_ratio)))  # (S,)
     clock.lap("seeds")
-    sc2 = second_order_compatibility(hard, seeds)  # (S, N)
-    del hard
+    if col_bits is not None:
+        with bits.threads(torch.get_num_threads()):
+            sc2 = bits.second_order(soft.index_select(0, seeds), col_bits)  # (S, N)
+    else:
+        sc2 = second_order_compatibility(hard, seeds)  # (S, N)
+    del soft, hard
     clock.lap("sc2")
     members = consensus_sets(src, tgt, seeds, sc2, cfg.k1, cfg.k2, cfg.d_thr)  # (S, k2)
     del sc2

@@ -1,0 +1,117 @@
+"""The second-order compatibility of SC2-PCR from packed bits (numba popcounts).
+
+``SC2[s, j] = C[s, j] * sum_k C[s, k] C[k, j]`` for 0/1 ``C`` is a count, so it needs no
+float multiply: with row ``s`` of ``C`` and column ``j`` of ``C`` packed 64 to a word,
+the sum is ``popcount(row_s & col_j)`` over ``N / 64`` words, and only the columns that
+are compatible with the seed are counted (the others are zero).  On a LiDAR pair
+(N = 5000, a quarter of the pairs compatible) that is ~30x fewer instructions than the
+float32 GEMM, with the same exact integer counts: the result equals the float32 path
+entry for entry.  Columns (not rows) are packed because the soft matrix that ``C`` comes
+from is not exactly symmetric (its distances come from a matmul expansion).
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import numpy as np
+import torch
+
+try:  # the estimator falls back to a GEMM without numba
+    import numba
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    AVAILABLE = True
+    _jit = numba.njit(cache=True, nogil=True)
+    _pjit = numba.njit(cache=True, nogil=True, parallel=True)
+
+    @intrinsic
+    def _popcount(typingctx, x):  # noqa: ARG001 - numba's intrinsic signature
+        """``llvm.ctpop.i64``: one instruction, vectorised by LLVM in the word loop."""
+        def codegen(context, builder, signature, args):
+            fn = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(64)])
+            return builder.call(fn, args)
+
+        return types.uint64(types.uint64), codegen
+except ImportError:  # pragma: no cover - numba is a pinned dependency
+    AVAILABLE = False
+
+
+def words(n: int) -> int:
+    """64-bit words per packed row of ``n`` bits."""
+    return (n + 63) // 64
+
+
+if AVAILABLE:
+    @_jit
+    def _pack_columns(block: np.ndarray, col_bits: np.ndarray, r0: int) -> None:
+        """OR the bits ``block[r, j] > 0`` into ``col_bits[j]`` at bit ``r0 + r``."""
+        b, n = block.shape
+        for j in range(n):
+            out = col_bits[j]
+            for r in range(b):
+                if block[r, j] > 0:
+                    k = r0 + r
+                    out[k >> 6] |= np.uint64(1) << np.uint64(k & 63)
+
+    @_jit
+    def _pack_rows(rows: np.ndarray) -> np.ndarray:
+        s, n = rows.shape
+        out = np.zeros((s, (n + 63) // 64), np.uint64)
+        for i in range(s):
+            for j in range(n):
+                if rows[i, j] > 0:
+                    out[i, j >> 6] |= np.uint64(1) << np.uint64(j & 63)
+        return out
+
+    @_pjit
+    def _second_order(row_bits: np.ndarray, col_bits: np.ndarray, n: int) -> np.ndarray:
+        s, w = row_bits.shape
+        out = np.zeros((s, n), np.float32)
+        for i in numba.prange(s):
+            a = row_bits[i]
+            for word_index in range(w):
+                word = a[word_index]
+                while word:
+                    low = word & (~word + np.uint64(1))  # lowest set bit
+                    j = word_index * 64 + int(_popcount(low - np.uint64(1)))
+                    word ^= low
+                    b = col_bits[j]
+                    count = np.uint64(0)
+                    for v in range(w):
+                        count += _popcount(a[v] & b[v])
+                    out[i, j] = count
+        return out
+
+
+def pack_columns_(block: torch.Tensor, col_bits: np.ndarray, r0: int) -> None:
+    """Add rows ``r0 .. r0 + len(block)`` of a 0/positive CPU block to the packed columns."""
+    _pack_columns(block.numpy(), col_bits, r0)
+
+
+def second_order(rows: torch.Tensor, col_bits: np.ndarray) -> torch.Tensor:
+    """``(S, N) float32`` SC2 rows: ``(C[seeds] @ C) * C[seeds]`` with ``C = rows > 0``.
+
+    Args:
+        rows: ``(S, N)`` the seeds' rows of the soft (or hard) compatibility, CPU.
+        col_bits: ``(N, words(N)) uint64``: bit ``k`` of word row ``j`` is ``C[k, j]``.
+    """
+    n = rows.shape[1]
+    row_bits = _pack_rows(np.ascontiguousarray(rows.numpy()))
+    return torch.from_numpy(_second_order(row_bits, col_bits, n))
+
+
+@contextmanager
+def threads(num: int):
+    """numba's parallel loops on ``num`` threads (the caller's torch count) meanwhile."""
+    if not AVAILABLE:
+        yield
+        return
+    saved = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(num, numba.config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(saved)
