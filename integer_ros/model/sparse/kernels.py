@@ -207,32 +207,32 @@ def _cube_pairs(queries: np.ndarray, keys: np.ndarray, s1: int, s2: int, radius:
 
 @_jit
 def _stride1_table(keys: np.ndarray, s1: int, s2: int, radius: int) -> np.ndarray:
-    """Stride-1 neighbour table ``(M, k**3)``, ``M`` where empty, in one scan.
+    """Stride-1 neighbour table ``(M, k**3)``, ``M`` where empty, row by row.
 
-    The first half of the offsets is searched as in :func:`_cube_pairs`; each hit also
-    fills its mirror (``j`` at ``+d`` of ``i`` means ``i`` at ``-d`` of ``j``).
+    One pointer per ``(dx, dy)`` column walks ``keys`` as the rows rise, so each row's
+    ``k**3`` entries are written once, in order (no scattered writes into the table).
     """
     k = 2 * radius + 1
     width = k**3
     m = keys.shape[0]
-    table = np.full((m, width), m, np.int64)
-    ncol = k * k // 2 + 1
+    ncol = k * k
+    table = np.empty((m, width), np.int64)
+    delta = np.empty(ncol, np.int64)
     for c in range(ncol):
-        delta = (c // k - radius) * s1 + (c % k - radius) * s2 - radius
-        stop = radius if c == ncol - 1 else k
-        j = 0
-        for row in range(m):
-            start = keys[row] + delta
+        delta[c] = (c // k - radius) * s1 + (c % k - radius) * s2 - radius
+    ptr = np.zeros(ncol, np.int64)
+    for row in range(m):
+        out = table[row]
+        out[:] = m
+        for c in range(ncol):
+            start = keys[row] + delta[c]
+            j = ptr[c]
             while j < m and keys[j] < start:
                 j += 1
-            p = j
-            while p < m and keys[p] < start + stop:
-                tap = c * k + (keys[p] - start)
-                table[row, tap] = p
-                table[p, width - 1 - tap] = row
-                p += 1
-    for i in range(m):
-        table[i, width // 2] = i
+            ptr[c] = j
+            while j < m and keys[j] < start + k:
+                out[c * k + (keys[j] - start)] = j
+                j += 1
     return table
 
 

@@ -12,6 +12,7 @@ from is not exactly symmetric (its distances come from a matmul expansion).
 
 from __future__ import annotations
 
+import os
 from contextlib import contextmanager
 
 import numpy as np
@@ -24,6 +25,10 @@ try:  # the estimator falls back to a GEMM without numba
     from numba.extending import intrinsic
 
     AVAILABLE = True
+    # OpenMP first: thread safe for calls from several threads (the node's workers), and
+    # no warning about an old TBB on the way
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
     _jit = numba.njit(cache=True, nogil=True)
     _pjit = numba.njit(cache=True, nogil=True, parallel=True)
 
