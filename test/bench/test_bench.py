@@ -152,3 +152,25 @@ def test_ddp_section_times_one_and_two_processes(tmp_path, capsys):
                                                               ("ts", 1), ("ts", 2)]
     assert all(r["s_per_step"] > 0 and r["global_batch"] == r["procs"] for r in rows)
     assert "speedup" in capsys.readouterr().out
+
+
+def test_sc2pcr_section_baseline_column_and_thread_list(tmp_path, capsys):
+    """--baseline times the pre-compiled-kernel SC2 product beside the default, per
+    thread count; the header names the CPU and the kernels."""
+    data, text = bench(tmp_path, capsys, "--sections", "sc2pcr", "--repeats", "1",
+                       "--correspondences", "600", "--threads", "1,2", "--baseline")
+    by = data["sc2pcr"]["by_threads"]
+    assert set(by) == {"1", "2"}
+    for res in by.values():
+        assert res["devices"][:2] == ["cpu", "cpu-baseline"]
+        (row,) = res["rows"]
+        assert row["cpu"]["ok"] and row["cpu-baseline"]["ok"]
+        assert row["cpu"]["inliers"] == row["cpu-baseline"]["inliers"]  # exact kernels
+    m = data["machine"]
+    assert m["cpu"] and m["sc2_product"] in ("bits", "int8", "float32")
+    assert m["kernel_maps"].startswith(("numba", "pytorch"))
+    assert "sc2_product" in text and "[sc2pcr] 2 threads" in text
+
+
+def test_bench_refuses_a_bad_thread_list():
+    assert main(["bench", "--sections", "sc2pcr", "--threads", "1,x"]) == 2

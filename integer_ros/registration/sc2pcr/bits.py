@@ -52,14 +52,26 @@ def words(n: int) -> int:
 if AVAILABLE:
     @_jit
     def _pack_columns(block: np.ndarray, col_bits: np.ndarray, r0: int) -> None:
-        """OR the bits ``block[r, j] > 0`` into ``col_bits[j]`` at bit ``r0 + r``."""
+        """OR the bits ``block[r, j] > 0`` into ``col_bits[j]`` at bit ``r0 + r``.
+
+        Reads the block row by row into one word per column (a small array that stays
+        in L1), per 64-row word the block touches, then stores those words.
+        """
         b, n = block.shape
-        for j in range(n):
-            out = col_bits[j]
-            for r in range(b):
-                if block[r, j] > 0:
-                    k = r0 + r
-                    out[k >> 6] |= np.uint64(1) << np.uint64(k & 63)
+        acc = np.empty(n, np.uint64)
+        r = 0
+        while r < b:
+            word = (r0 + r) >> 6
+            stop = min(b, ((word + 1) << 6) - r0)  # rows of this block in this word
+            acc[:] = 0
+            for i in range(r, stop):
+                shift = np.uint64((r0 + i) & 63)
+                row = block[i]
+                for j in range(n):  # no branch: the loop vectorises
+                    acc[j] |= np.uint64(row[j] > 0) << shift
+            for j in range(n):
+                col_bits[j, word] |= acc[j]
+            r = stop
 
     @_jit
     def _pack_rows(rows: np.ndarray) -> np.ndarray:
