@@ -20,3 +20,4 @@ class BenchOptions:
     ddp_steps: int = 4  # ddp: steps of each stage per run (first one untimed)
     ddp_configs: str = "smoke,kitti"  # ddp: smoke (tiny) and/or kitti (shipped widths)
     ddp_device: str = "cpu"
+    baseline: bool = False  # stages, sc2pcr: add a cpu-baseline column (pure-PyTorch kernels)
