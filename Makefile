@@ -12,16 +12,30 @@ DOMAIN := $(shell echo $$(( (RANDOM % 200) + 1 )))
 SAMPLE_BAG ?= bags/sample_hdl64
 PYTEST_ARGS ?= -m "not slow"
 
-.PHONY: venv demo test test-all colcon sample-bag kitti-bag clean
+.PHONY: venv system-deps demo test test-all colcon sample-bag kitti-bag clean
 
-$(VENV)/.installed: requirements.txt requirements-ros.txt setup.py
+# Debian's libusb-1.0-0: open3d cannot be imported without it. Installed here when make runs
+# as root (or with password-less sudo); otherwise one line says what to run.
+LDCONFIG ?= /sbin/ldconfig
+APT_GET ?= apt-get
+LIBUSB_HINT := sudo apt-get install -y libusb-1.0-0
+system-deps:
+	@$(LDCONFIG) -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0' && exit 0; \
+	if [ "$$(id -u)" = 0 ]; then SUDO=; elif sudo -n true 2>/dev/null; then SUDO="sudo -n"; \
+	else echo "integer_ros needs libusb-1.0-0 (open3d): run '$(LIBUSB_HINT)', then make again" >&2; exit 2; fi; \
+	echo "installing Debian's libusb-1.0-0 (open3d needs it to import)"; \
+	{ DEBIAN_FRONTEND=noninteractive $$SUDO $(APT_GET) update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $$SUDO $(APT_GET) install -y -qq libusb-1.0-0 >/dev/null; } || \
+	{ echo "installing libusb-1.0-0 failed: run '$(LIBUSB_HINT)', then make again" >&2; exit 2; }
+
+$(VENV)/.installed: requirements.txt requirements-ros.txt setup.py | system-deps
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.txt -r requirements-ros.txt
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
 	touch $@
 
-venv: $(VENV)/.installed
+venv: system-deps $(VENV)/.installed
 
 demo: venv
 	ROS_DOMAIN_ID=$(DOMAIN) $(BIN)/integer-ros demo --bag $(SAMPLE_BAG)

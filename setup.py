@@ -1,10 +1,23 @@
 """ament_python package integer_ros; also installs with plain pip (`integer-ros` CLI)."""
 
+import sys
 from glob import glob
 
 from setuptools import find_packages, setup
 
 PACKAGE = "integer_ros"
+CLI = "integer-ros = integer_ros.cli.main:main"
+# `ros2 run integer_ros register|adapt|play` finds these in lib/integer_ros (setup.cfg's
+# install_scripts), where colcon's `setup.py install` / `develop` puts them.  A pip
+# install (wheel or editable) would put them on PATH, where `play` is SoX's and
+# `register` / `adapt` say nothing of this package: pip gets the `integer-ros` CLI only
+# (`integer-ros register`, `integer-ros adapt`, `integer-ros play`).
+ROS_EXECUTABLES = [
+    "register = integer_ros.ros.register_node:main",
+    "adapt = integer_ros.ros.adapt_node:main",
+    "play = integer_ros.ros.player:main",
+]
+AMENT_BUILD = bool({"install", "develop"} & set(sys.argv[1:]))
 
 setup(
     name=PACKAGE,
@@ -15,6 +28,8 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.xml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py") + glob("launch/*.launch.xml")),
+        (f"share/{PACKAGE}/rviz", glob("rviz/*.rviz")),
     ],
     install_requires=["setuptools"],
     zip_safe=False,
@@ -26,11 +41,6 @@ setup(
     tests_require=["pytest"],
     extras_require={"test": ["pytest"]},  # colcon picks pytest from here
     entry_points={
-        "console_scripts": [
-            "integer-ros = integer_ros.cli.main:main",
-            "register = integer_ros.ros.register_node:main",
-            "adapt = integer_ros.ros.adapt_node:main",
-            "play = integer_ros.ros.player:main",
-        ],
+        "console_scripts": [CLI] + (ROS_EXECUTABLES if AMENT_BUILD else []),
     },
 )

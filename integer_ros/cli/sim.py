@@ -25,6 +25,11 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="KEY=VALUE", help="override a config value (repeatable)")
     parser.add_argument("--trajectory", metavar="kitti:NN|procedural",
                         help="drive a real KITTI trajectory or a procedural road")
+    parser.add_argument("--kitti-poses", metavar="DIR",
+                        help="folder with KITTI ground truth poses/NN.txt and calib_00-02.txt "
+                             "(default: $INTEGER_ROS_KITTI_POSES, else ../shared/data/"
+                             "kitti_gt_poses beside the clone; without them the simulator "
+                             "drives procedural trajectories)")
     parser.add_argument("--frames", type=int, help="number of scans (per sequence)")
     parser.add_argument("--sensor", choices=("hdl64", "hdl32", "vlp16", "custom"))
     parser.add_argument("--seed", type=int, help="seed of scene, noise and procedural drive")
@@ -46,6 +51,8 @@ def _flag_overrides(args: argparse.Namespace) -> list[str]:
             out += ["trajectory.source=kitti", f"trajectory.sequence={int(m.group(2))}"]
         else:
             out.append("trajectory.source=procedural")
+    if args.kitti_poses:
+        out.append(f"trajectory.poses_dir={args.kitti_poses}")
     if args.frames is not None:
         if args.frames <= 0:
             raise ValueError("--frames must be > 0")
@@ -68,6 +75,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     except (ValueError, IntegerRosError) as err:
         print(f"simulate: {err}", file=sys.stderr)
         return 2
+    _fall_back_to_procedural(cfg, args)
     try:
         if args.split:
             from integer_ros.sim.split import make_split
@@ -88,6 +96,27 @@ def run_simulate(args: argparse.Namespace) -> int:
         print(f"simulate: {err}", file=sys.stderr)
         return 2
     return 0
+
+
+def _fall_back_to_procedural(cfg, args: argparse.Namespace) -> None:
+    """KITTI trajectories by default, procedural ones where their poses are not at hand.
+
+    A trajectory the user named (``--trajectory kitti:NN``, ``--kitti-poses``,
+    ``trajectory.poses_dir``) is never replaced: its absence stays an error.
+    """
+    from integer_ros.sim.trajectory import kitti_poses_missing
+
+    traj = cfg.trajectory
+    named = bool(traj.poses_dir) or (args.trajectory or "").startswith("kitti:")
+    if traj.source != "kitti" or named:
+        return
+    seqs = cfg.split.train + cfg.split.val + cfg.split.test if args.split else ()
+    missing = kitti_poses_missing(traj, seqs)
+    if missing is None:
+        return
+    traj.source = "procedural"
+    print(f"simulate: no KITTI ground truth at {missing}: driving procedural trajectories "
+          "instead (give real ones with --kitti-poses DIR)", file=sys.stderr)
 
 
 def default_real_dir() -> Path:

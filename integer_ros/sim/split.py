@@ -2,7 +2,8 @@
 
 Sequences follow the real KITTI trajectories 00-05 (training), 06-07 (validation) and
 08-10 (test), each in its own procedural scene (seed derived from the sequence number),
-capped at ``frames_per_sequence`` scans.  Layout: ``<root>/sequences/NN/...`` as in the
+capped at ``frames_per_sequence`` scans.  With ``trajectory.source=procedural`` each
+sequence drives a procedural road of its own seed instead.  Layout: ``<root>/sequences/NN/...`` as in the
 KITTI odometry download, plus ``<root>/split.yaml`` listing the three sets.
 """
 
@@ -23,8 +24,11 @@ def sequence_config(cfg: SimConfig, sequence: int, frames: int | None = None) ->
     out.seed = cfg.seed + cfg.split.seed_stride * (sequence + 1)
     out.scene.seed = -1  # each sequence gets its own scene
     traj = out.trajectory
-    traj.source, traj.sequence = "kitti", sequence
     cap = frames if frames is not None else cfg.split.frames_per_sequence
+    if traj.source == "procedural":  # no KITTI poses: each sequence drives its own road
+        traj.frames = cap
+        return out
+    traj.sequence = sequence
     available = (kitti_num_poses(traj) - 1 - traj.start) // traj.stride + 1
     traj.frames = max(1, min(cap, available))
     return out

@@ -173,6 +173,16 @@ def kitti_root(cfg: TrajectoryConfig) -> Path:
     return Path(cfg.poses_dir) if cfg.poses_dir else default_poses_dir()
 
 
+def kitti_poses_missing(cfg: TrajectoryConfig, sequences: tuple[int, ...] = ()) -> Path | None:
+    """The first poses file (``cfg.sequence`` or ``sequences``) or calibration not there."""
+    root = kitti_root(cfg)
+    wanted = [root / "poses" / f"{s:02d}.txt" for s in (sequences or (cfg.sequence,))]
+    for path in wanted + [kitti_calib_path(root)]:
+        if not path.is_file():
+            return path
+    return None
+
+
 def kitti_num_poses(cfg: TrajectoryConfig) -> int:
     """Number of ground-truth poses of ``cfg.sequence`` (lines of its poses file)."""
     pose_file = kitti_root(cfg) / "poses" / f"{cfg.sequence:02d}.txt"
