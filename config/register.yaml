@@ -9,6 +9,7 @@ register:
       min_range: 2.0
       max_range: 100.0
       max_points: 400000
+      deskew: false             # constant-velocity motion compensation (per-point times)
     model:
       checkpoint: default
       in_channels: 1
@@ -65,12 +66,18 @@ register:
       keyframe_distance: 0.0
       keyframe_time: 0.0
       pair_slop: 0.05
-      qos: sensor_data
+      qos: auto                 # reliable while every input publisher is; else best effort
       reliable_depth: 100
       queue_size: 2
       odom_frame: odom
       sensor_frame: ''
+      base_frame: ''            # e.g. base_link; '': the odometry is of the sensor frame
+      base_T_sensor: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # x y z roll pitch yaw of the sensor in base_frame
+      publish_tf: auto          # odom -> base on /tf: auto | true | false
+      invert_tf: false          # publish base -> odom (wheel odometry owns the tree)
+      cloud_voxel_size: 0.5
+      local_map_scans: 20
       path_max_length: 10000
       diagnostics_period: 1.0
-      weights_topic: /integer_ros/weights
+      weights_topic: integer_ros/weights   # relative: resolved in the node's namespace
       watch_weights: true

@@ -31,6 +31,11 @@ class DataConfig:
     min_range: float = 2.0  # not given: drops returns off the ego vehicle (m)
     max_range: float = 100.0  # not given: beyond KITTI's useful range (m)
     max_points: int = 400_000  # cap: larger clouds are randomly thinned, not refused
+    # not in the paper (registration/deskew.py): undo the motion during a sweep with a
+    # constant velocity (the register node's last twist) and the per-point times drivers
+    # send (Velodyne `time`, Ouster `t`, Hesai `timestamp`). Off: the paper's scans are
+    # KITTI's, already motion-compensated.
+    deskew: bool = False
 
 
 @dataclass
@@ -172,6 +177,8 @@ def _coerce(value: Any, tp: Any, path: str) -> Any:
             raise ConfigError(f"{path}: expected a number, got {value!r}")
         return float(value)
     if tp is str:
+        if isinstance(value, bool) and path in SWITCHES:  # YAML `publish_tf: true`
+            return "true" if value else "false"
         if not isinstance(value, str):
             raise ConfigError(f"{path}: expected a string, got {value!r}")
         return value
@@ -362,7 +369,9 @@ def resolve_device(name: str) -> "Any":
 # --------------------------------------------------------------------------- ROS nodes
 
 NODE_MODES = ("sequential", "pair")
-QOS_CHOICES = ("sensor_data", "reliable")
+QOS_CHOICES = ("auto", "sensor_data", "reliable")
+SWITCH_CHOICES = ("auto", "true", "false")
+SWITCHES = ("node.publish_tf",)  # string parameters that also take YAML booleans
 
 
 @dataclass
@@ -373,14 +382,27 @@ class RegisterNodeSection:
     keyframe_distance: float = 0.0  # m; 0: register each scan to the previous scan
     keyframe_time: float = 0.0  # s; 0: no time policy. Either threshold starts a new keyframe
     pair_slop: float = 0.05  # s; max stamp difference of a source/target pair
-    qos: str = "sensor_data"  # "sensor_data" (best effort, depth 5) | "reliable"
+    # input QoS. "auto": reliable while every publisher of the input is reliable (lost
+    # fragments of a large cloud are then resent), best effort (depth 5) otherwise;
+    # "sensor_data": always best effort, depth 5; "reliable": always, reliable_depth
+    qos: str = "auto"
     reliable_depth: int = 100  # history depth of the reliable profile (evaluation)
     queue_size: int = 2  # scans waiting for the worker; when full the OLDEST is dropped
     odom_frame: str = "odom"
     sensor_frame: str = ""  # "": the scan's header.frame_id
+    # the body frame the odometry and TF are of (REP 105); "": the sensor frame itself
+    base_frame: str = ""
+    # sensor pose in base_frame: x, y, z (m), roll, pitch, yaw (rad, fixed axes X-Y-Z)
+    base_T_sensor: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # odom -> base on /tf: "auto" (when tf2_msgs imports), "true" (error without it), "false"
+    publish_tf: str = "auto"
+    invert_tf: bool = False  # publish base -> odom instead (wheel odometry owns the tree)
+    cloud_voxel_size: float = 0.5  # m; ~/cloud_registered and ~/local_map voxel grid
+    local_map_scans: int = 20  # registered scans merged into ~/local_map
     path_max_length: int = 10_000  # poses kept in ~/path
     diagnostics_period: float = 1.0  # s
-    weights_topic: str = "/integer_ros/weights"  # std_msgs/String: path of new weights
+    # std_msgs/String: path of new weights; relative, so a namespaced node hears its own
+    weights_topic: str = "integer_ros/weights"
     watch_weights: bool = True  # follow announcements on weights_topic
 
 
@@ -406,3 +428,9 @@ def _validate_node(cfg: RegisterNodeSection) -> None:
     _check(cfg.pair_slop >= 0 and cfg.keyframe_distance >= 0 and cfg.keyframe_time >= 0,
            "node.pair_slop / keyframe thresholds must be >= 0")
     _check(cfg.diagnostics_period > 0, "node.diagnostics_period must be > 0")
+    _check(cfg.publish_tf in SWITCH_CHOICES,
+           f"node.publish_tf '{cfg.publish_tf}': use one of {', '.join(SWITCH_CHOICES)}")
+    _check(len(cfg.base_T_sensor) == 6,
+           "node.base_T_sensor needs 6 numbers: x, y, z, roll, pitch, yaw")
+    _check(cfg.cloud_voxel_size > 0 and cfg.local_map_scans >= 1,
+           "node: need cloud_voxel_size > 0 and local_map_scans >= 1")

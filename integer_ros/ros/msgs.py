@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped, TransformStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2, PointField
 
@@ -23,7 +23,7 @@ NS = 1_000_000_000
 
 __all__ = ["cloud_from_msg", "cloud_to_msg", "stamp_to_ns", "ns_to_stamp", "pose_from_matrix",
            "matrix_from_pose", "relative_pose_msg", "odometry_msg", "pose_stamped_msg",
-           "covariance_from_msg"]
+           "covariance_from_msg", "transform_stamped_msg", "tf_message_type", "points_msg"]
 
 
 def stamp_to_ns(stamp: Time) -> int:
@@ -106,6 +106,33 @@ def odometry_msg(T_odom_sensor: np.ndarray, cov: np.ndarray, stamp_ns: int, odom
     return msg
 
 
+def transform_stamped_msg(T_parent_child: np.ndarray, stamp_ns: int, parent: str,
+                          child: str) -> TransformStamped:
+    """One TF edge: the pose of ``child`` in ``parent``."""
+    msg = TransformStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id, msg.child_frame_id = parent, child
+    pose = pose_from_matrix(T_parent_child)
+    msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = (
+        pose.position.x, pose.position.y, pose.position.z)
+    msg.transform.rotation = pose.orientation
+    return msg
+
+
+def tf_message_type():
+    """``tf2_msgs/TFMessage``, or None where tf2_msgs is not installed."""
+    try:
+        from tf2_msgs.msg import TFMessage
+    except ImportError:
+        return None
+    return TFMessage
+
+
+def points_msg(points: np.ndarray, frame_id: str, stamp_ns: int) -> PointCloud2:
+    """x y z float32 PointCloud2 of ``points`` (N, 3), e.g. a cloud in ``odom``."""
+    return cloud_to_msg(Cloud(np.asarray(points, dtype=np.float32)), frame_id, stamp_ns)
+
+
 def pose_stamped_msg(T: np.ndarray, stamp_ns: int, frame_id: str) -> PoseStamped:
     msg = PoseStamped()
     msg.header.stamp = ns_to_stamp(stamp_ns)
@@ -115,8 +142,10 @@ def pose_stamped_msg(T: np.ndarray, stamp_ns: int, frame_id: str) -> PoseStamped
 
 
 def diagnostic_status(node, level, what: str, message: str, values: dict) -> DiagnosticStatus:
-    """One node's status for /diagnostics: name "<node>: <what>", every value as a string."""
-    return DiagnosticStatus(level=level, name=f"{node.get_name()}: {what}", message=message,
+    """One node's status for /diagnostics: name "<namespace/node>: <what>" (the full
+    name, so that two namespaced instances stay apart), every value as a string."""
+    return DiagnosticStatus(level=level, name=f"{node.get_fully_qualified_name()}: {what}",
+                            message=message,
                             hardware_id=node.get_fully_qualified_name(),
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 

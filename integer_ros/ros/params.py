@@ -26,13 +26,15 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from integer_ros import config as C
+from integer_ros.errors import ConfigError
 
 # Parameters rclpy or rcl own; never part of the schema.
 ROS_OWNED = ("use_sim_time", "start_type_description_service")
 ROS_OWNED_PREFIXES = ("qos_overrides.",)
 WRITABLE = ("model.checkpoint",)  # read again by ~/reload_weights
 CHOICES = {"registration.method": C.METHODS, "matching.mode": C.MATCHING_MODES,
-           "node.mode": C.NODE_MODES, "node.qos": C.QOS_CHOICES}
+           "node.mode": C.NODE_MODES, "node.qos": C.QOS_CHOICES,
+           "node.publish_tf": C.SWITCH_CHOICES}
 
 _SCALAR_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
                  float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING}
@@ -159,6 +161,26 @@ def declare_config(node: Node, cls: type = C.RegisterNodeConfig,
         node.declare_parameter(spec.name, value if value != [] else spec.ros_type,
                                _descriptor(spec, writable), ignore_override=True)
     return cfg
+
+
+def qos_overrides_of(node: Node) -> dict[str, Any]:
+    """The ``qos_overrides.*`` parameter overrides handed to this node, by name."""
+    raw = getattr(node, "_parameter_overrides", {}) or {}
+    return {name: _plain(p.value) for name, p in raw.items()
+            if name.startswith(ROS_OWNED_PREFIXES)}
+
+
+def refuse_unused_qos_overrides(node: Node) -> None:
+    """A ``qos_overrides.*`` override that no publisher or subscription of the node
+    declared is a typo or a policy that cannot be changed: a ConfigError, never ignored.
+
+    Call after every entity that takes overrides was created.
+    """
+    unused = sorted(n for n in qos_overrides_of(node) if not node.has_parameter(n))
+    if unused:
+        declared = sorted(node.list_parameters(["qos_overrides"], 0).names)
+        raise ConfigError(f"unknown QoS override(s): {', '.join(unused)}; this node takes: "
+                            f"{', '.join(declared) or 'none'}")
 
 
 def current_value(node: Node, name: str) -> Any:

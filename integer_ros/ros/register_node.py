@@ -21,21 +21,26 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from integer_ros.geometry import invert
 from integer_ros.io.cloud import Cloud
 from integer_ros.config import RegisterNodeSection
-from integer_ros.errors import CloudFormatError
+from integer_ros.errors import CloudFormatError, ConfigError
 from integer_ros.registration.odometry import KeyframePolicy, OdometryTracker, TrackStep, covariance_from_inliers
+from integer_ros.ros import input_qos as qos_rules
+from integer_ros.ros.frames import BaseFrame, transform_from_xyz_rpy
 from integer_ros.ros.msgs import (cloud_from_msg, diagnostic_array, diagnostic_status, ns_to_stamp,
-                   odometry_msg, pose_stamped_msg, relative_pose_msg, stamp_to_ns)
+                   odometry_msg, points_msg, pose_stamped_msg, relative_pose_msg, stamp_to_ns,
+                   tf_message_type, transform_stamped_msg)
 from integer_ros.ros.pairing import DropOldestQueue, StampPairer
 from integer_ros.ros.spin import LoopNode, run_node
-from integer_ros.ros.params import current_value, declare_config
+from integer_ros.ros.params import (current_value, declare_config, qos_overrides_of,
+                                    refuse_unused_qos_overrides)
+from integer_ros.ros.visual import LocalMap, registered_cloud
 from integer_ros.ros.heap import trim_heap
 from integer_ros.ros.stats import RollingStats, period_alarms
 
@@ -58,13 +63,14 @@ class Scan:
     timing_ms: dict[str, float] = field(default_factory=dict)  # this scan's stages
 
 
-def input_qos(section: RegisterNodeSection) -> QoSProfile:
-    """sensor_data (best effort, keep last 5) or reliable with ``reliable_depth``."""
-    if section.qos == "sensor_data":
-        return qos_profile_sensor_data
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=section.reliable_depth,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+def start_qos(section: RegisterNodeSection) -> str:
+    """The input profile a node starts with: ``auto`` starts best effort (hears anyone)."""
+    return "reliable" if section.qos == "reliable" else "sensor_data"
+
+
+def input_qos(section) -> QoSProfile:
+    """The profile a cloud subscription starts with (the adapt node keeps it)."""
+    return qos_rules.profile(start_qos(section), section.reliable_depth)
 
 
 OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
@@ -73,6 +79,14 @@ OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 WEIGHTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,  # late RViz gets the last
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,  # tf2's own /tf profile
+                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+QOS_CHECK_S = 1.0  # node.qos auto: how often the publishers of the input are looked at
+TF_MISSING = ("off: tf2_msgs cannot be imported (install ros-jazzy-tf2-msgs; "
+              "node.publish_tf auto)")
 
 
 class RegisterNode(LoopNode, Node):
@@ -86,6 +100,8 @@ class RegisterNode(LoopNode, Node):
         from integer_ros.registration.registrator import Registrator  # torch/open3d: after the parameters passed
 
         n = self.cfg.node
+        self._tf_type = self._tf_message_type(n.publish_tf)  # ConfigError before torch
+        self.frames = BaseFrame(transform_from_xyz_rpy(n.base_T_sensor))
         self.registrator = Registrator(self.cfg)
         self.queue: DropOldestQueue = DropOldestQueue(n.queue_size)
         self.tracker = OdometryTracker(KeyframePolicy(n.keyframe_distance, n.keyframe_time))
@@ -102,25 +118,29 @@ class RegisterNode(LoopNode, Node):
                             if self.registrator.method == "fpfh-ransac"
                             else self.cfg.sc2pcr.inlier_threshold)
 
+        self._local_map = LocalMap(n.cloud_voxel_size, n.local_map_scans)
+        self._last_twist = None  # (linear, angular) of the sensor: node.data.deskew
         inputs = MutuallyExclusiveCallbackGroup()
         control = MutuallyExclusiveCallbackGroup()
-        qos = input_qos(n)
+        self._inputs_group = inputs
+        self._inputs: dict[str, list] = {}  # topic -> [subscription, qos kind, callback, name]
         if n.mode == "sequential":
-            self.create_subscription(PointCloud2, "points", self._on_points, qos,
-                                     callback_group=inputs)
+            self._subscribe_input("points", self._on_points, start_qos(n))
         else:
-            self.create_subscription(PointCloud2, "source_points",
-                                     lambda m: self._on_pair_part("source", m), qos,
-                                     callback_group=inputs)
-            self.create_subscription(PointCloud2, "target_points",
-                                     lambda m: self._on_pair_part("target", m), qos,
-                                     callback_group=inputs)
-        self.pub_relative = self.create_publisher(PoseWithCovarianceStamped, "~/relative_pose",
-                                                  OUTPUT_QOS)
-        self.pub_odom = self.create_publisher(Odometry, "~/odometry", OUTPUT_QOS)
-        self.pub_path = self.create_publisher(Path, "~/path", OUTPUT_QOS)
+            self._subscribe_input("source_points", lambda m: self._on_pair_part("source", m),
+                                  start_qos(n))
+            self._subscribe_input("target_points", lambda m: self._on_pair_part("target", m),
+                                  start_qos(n))
+        pub = self._publisher
+        self.pub_relative = pub(PoseWithCovarianceStamped, "~/relative_pose", OUTPUT_QOS)
+        self.pub_odom = pub(Odometry, "~/odometry", OUTPUT_QOS)
+        self.pub_path = pub(Path, "~/path", OUTPUT_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.pub_timing = self.create_publisher(DiagnosticArray, "~/timing", OUTPUT_QOS)
+        self.pub_timing = pub(DiagnosticArray, "~/timing", OUTPUT_QOS)
+        self.pub_cloud = pub(PointCloud2, "~/cloud_registered", OUTPUT_QOS)
+        self.pub_map = pub(PointCloud2, "~/local_map", LATCHED_QOS)
+        self.pub_tf = (self.create_publisher(self._tf_type, "/tf", TF_QOS)
+                       if self._tf_type is not None else None)
         self.create_service(Trigger, "~/reset", self._on_reset, callback_group=control)
         self.create_service(Trigger, "~/reload_weights", self._on_reload,
                             callback_group=control)
@@ -129,6 +149,9 @@ class RegisterNode(LoopNode, Node):
                                      WEIGHTS_QOS, callback_group=control)
         self.create_timer(n.diagnostics_period, self._publish_diagnostics,
                           callback_group=control)
+        if n.qos == "auto":
+            self.create_timer(QOS_CHECK_S, self._follow_publishers, callback_group=inputs)
+        refuse_unused_qos_overrides(self)  # ConfigError: main() prints it and exits 2
 
         self._stop = threading.Event()
         self._start_worker(worker_thread, "register-worker")
@@ -136,12 +159,63 @@ class RegisterNode(LoopNode, Node):
             f"mode {n.mode}, method {self.registrator.method}"
             f"{' model ' + self.registrator.model_id if self.registrator.model_id else ''}, "
             f"input QoS {n.qos}, queue {n.queue_size}; listening on "
-            f"{self._input_topics()}")
+            f"{self._input_topics()}; odometry of {n.base_frame or 'the sensor frame'} in "
+            f"{n.odom_frame}; TF {self._tf_state()}")
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _tf_message_type(self, switch: str):
+        """tf2_msgs/TFMessage when TF is to be published; ConfigError for ``true`` without."""
+        if switch == "false":
+            return None
+        tf_type = tf_message_type()
+        if tf_type is None and switch == "true":
+            raise ConfigError("node.publish_tf is true, but tf2_msgs cannot be imported: "
+                              "install ros-jazzy-tf2-msgs, or set node.publish_tf to auto "
+                              "or false")
+        if tf_type is None:
+            self.get_logger().warning(f"TF {TF_MISSING}")
+        return tf_type
+
+    def _tf_state(self) -> str:
+        n = self.cfg.node
+        if self.pub_tf is None:
+            return "off (node.publish_tf false)" if n.publish_tf == "false" else TF_MISSING
+        parent, child = n.odom_frame, n.base_frame or "<sensor frame>"
+        return f"{child} -> {parent}" if n.invert_tf else f"{parent} -> {child}"
+
+    def _publisher(self, msg_type, topic: str, qos: QoSProfile):
+        """A publisher whose QoS ``qos_overrides.<topic>.publisher.*`` may change."""
+        return self.create_publisher(msg_type, topic, qos,
+                                     qos_overriding_options=qos_rules.overriding_options())
+
+    def _subscribe_input(self, topic: str, callback, kind: str) -> None:
+        """(Re)create the subscription to a cloud topic with the profile ``kind``."""
+        old = self._inputs.get(topic)
+        if old is not None:
+            self.destroy_subscription(old[0])
+        name = self.resolve_topic_name(topic)
+        fixed = qos_rules.has_overrides(qos_overrides_of(self), name)
+        sub = self.create_subscription(
+            PointCloud2, topic, callback, qos_rules.profile(kind, self.cfg.node.reliable_depth),
+            callback_group=self._inputs_group,
+            qos_overriding_options=qos_rules.overriding_options() if fixed else None)
+        self._inputs[topic] = [sub, "overridden" if fixed else kind, callback, name]
+
+    def _follow_publishers(self) -> None:
+        """node.qos auto: reliable while every publisher of the input is reliable."""
+        for topic, (_, kind, callback, name) in list(self._inputs.items()):
+            if kind == "overridden":
+                continue
+            want = qos_rules.kind_for_publishers(self.get_publishers_info_by_topic(name))
+            if want != kind:
+                self._subscribe_input(topic, callback, want)
+                self._count("input_qos_switches")
+                self.get_logger().info(f"node.qos auto: {name} now {want} "
+                                       "(follows its publishers)")
 
     # ------------------------------------------------------------------ callbacks (fast)
     def _input_topics(self) -> str:
-        names = [s.topic_name for s in self.subscriptions if s.msg_type is PointCloud2]
-        return ", ".join(names)
+        return ", ".join(name for _, _, _, name in self._inputs.values())
 
     def _decode(self, msg: PointCloud2) -> Scan | None:
         t_recv = time.perf_counter()
@@ -261,7 +335,21 @@ class RegisterNode(LoopNode, Node):
         return result, covariance_from_inliers(result.num_inliers, result.converged,
                                                self._inlier_thr)
 
+    def _deskew(self, scan: Scan) -> None:
+        """data.deskew: the sweep moved into the sensor frame at the stamp, with the
+        last twist (none before the second scan or after a reset)."""
+        if not self.cfg.data.deskew or scan.cloud.time is None or self._last_twist is None:
+            return
+        from integer_ros.registration.deskew import deskew
+
+        try:
+            scan.cloud.points = deskew(scan.cloud.points, scan.cloud.time, *self._last_twist)
+            self._count("deskewed")
+        except ValueError as err:
+            self._bad_message(f"not deskewed: {err}")
+
     def _process_scan(self, scan: Scan) -> None:
+        self._deskew(scan)
         feats = self._describe(scan)
         if feats is None:
             return
@@ -279,7 +367,9 @@ class RegisterNode(LoopNode, Node):
         if result is not None:
             self._publish_relative(scan, result.T_target_source, cov)
         if step.T_odom_sensor is not None:
+            self._last_twist = (step.linear, step.angular) if step.dt_s > 0 else None
             self._publish_odometry(step, scan, cov)
+            self._publish_clouds(step, scan)
         self._done(scan)
 
     def _process_pair(self, source: Scan, target: Scan) -> None:
@@ -300,13 +390,18 @@ class RegisterNode(LoopNode, Node):
         self._stage(scan, "node_total", (time.perf_counter() - scan.t_recv) * 1e3)
 
     def _publish_odometry(self, step: TrackStep, scan: Scan, rel_cov) -> None:
-        n = self.cfg.node
+        """The base's odometry (the sensor's where node.base_frame is ""), TF and path."""
+        n, fr = self.cfg.node, self.frames
         twist_cov = rel_cov / step.dt_s ** 2 if rel_cov is not None and step.dt_s > 0 else None
-        self.pub_odom.publish(odometry_msg(step.T_odom_sensor, step.cov, scan.stamp_ns,
-                                           n.odom_frame, scan.frame_id, step.linear,
-                                           step.angular, twist_cov))
+        T_odom_base = fr.pose(step.T_odom_sensor)
+        linear, angular = fr.twist(step.linear, step.angular, step.dt_s)
+        child = n.base_frame or scan.frame_id
+        self.pub_odom.publish(odometry_msg(T_odom_base, fr.covariance(step.cov), scan.stamp_ns,
+                                           n.odom_frame, child, linear, angular,
+                                           fr.covariance(twist_cov)))
+        self._publish_tf(T_odom_base, scan.stamp_ns, child)
         with self._state_lock:
-            self._path.append(pose_stamped_msg(step.T_odom_sensor, scan.stamp_ns, n.odom_frame))
+            self._path.append(pose_stamped_msg(T_odom_base, scan.stamp_ns, n.odom_frame))
             poses = list(self._path)
         if self.pub_path.get_subscription_count() == 0:
             return  # a 10k-pose Path costs ~60 ms to publish: only for listeners
@@ -315,6 +410,32 @@ class RegisterNode(LoopNode, Node):
         path.header.stamp = ns_to_stamp(scan.stamp_ns)
         path.poses = poses
         self.pub_path.publish(path)
+
+    def _publish_tf(self, T_odom_base, stamp_ns: int, child: str) -> None:
+        if self.pub_tf is None:
+            return
+        n = self.cfg.node
+        edge = (transform_stamped_msg(invert(T_odom_base), stamp_ns, child, n.odom_frame)
+                if n.invert_tf else
+                transform_stamped_msg(T_odom_base, stamp_ns, n.odom_frame, child))
+        self.pub_tf.publish(self._tf_type(transforms=[edge]))
+
+    def _publish_clouds(self, step: TrackStep, scan: Scan) -> None:
+        """~/cloud_registered and ~/local_map, in odom, computed only for listeners."""
+        want_cloud = self.pub_cloud.get_subscription_count() > 0
+        want_map = self.pub_map.get_subscription_count() > 0
+        if not (want_cloud or want_map):
+            return
+        n = self.cfg.node
+        cloud = registered_cloud(self.frames.B @ step.T_odom_sensor, scan.cloud.points,
+                                 n.cloud_voxel_size)
+        if want_cloud:
+            self.pub_cloud.publish(points_msg(cloud, n.odom_frame, scan.stamp_ns))
+        if want_map:
+            with self._state_lock:
+                self._local_map.add(cloud)
+                merged = self._local_map.points()
+            self.pub_map.publish(points_msg(merged, n.odom_frame, scan.stamp_ns))
 
     def _done(self, scan: Scan) -> None:
         """Count the scan and publish its timing on ~/timing (stamped with the scan)."""
@@ -336,6 +457,8 @@ class RegisterNode(LoopNode, Node):
         with self._state_lock:
             self.tracker.reset()
             self._path.clear()
+            self._local_map.clear()
+            self._last_twist = None
         self.pairer.clear()
         self._count("resets")
         self.get_logger().info("reset: odometry back to identity; the next scan starts anew")
@@ -426,6 +549,11 @@ class RegisterNode(LoopNode, Node):
             "weights_reloads": c["weights_reloads"],
             "weights_reload_failures": c["weights_reload_failures"],
             "redescribed_scans": c["redescribed"], "worker_errors": c["worker_errors"],
+            "input_qos": ", ".join(f"{name} {kind}"
+                                   for _, kind, _, name in self._inputs.values()),
+            "input_qos_switches": c["input_qos_switches"],
+            "odometry_frame": self.cfg.node.base_frame or "sensor frame",
+            "tf": self._tf_state(), "deskewed_scans": c["deskewed"],
         }
         inl = self.stats.summary("inliers")
         values["inliers_median"] = f"{inl['median']:.0f}"

@@ -201,7 +201,8 @@ class Recorder:
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
-            if status.name.startswith(f"{self.node_name}:"):
+            # "<full node name>: <what>", e.g. "/register: registration"
+            if status.name.split(":")[0].lstrip("/") == self.node_name.lstrip("/"):
                 with self._cond:
                     self.run.diagnostics = {kv.key: kv.value for kv in status.values}
                     self.diagnostics_count += 1

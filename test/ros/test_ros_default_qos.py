@@ -1,0 +1,62 @@
+"""Clouds of real size from a driver on Fast DDS defaults reach the node as documented.
+
+The node runs as the README says (the shipped Fast DDS profile exported, parameters from
+a params file); the driver is a plain rclpy process WITHOUT the profile.  A best-effort
+reader of ~2 MB clouds loses the whole cloud with any of its ~32 fragments, so the node's
+default input QoS (``node.qos: auto``) turns reliable once the driver is, and stays best
+effort for a best-effort driver.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from integer_ros.ros.tools.harness import Recorder
+from ros_helpers import merge, wait_for, wait_ready
+
+pytestmark = pytest.mark.ros
+DRIVER = Path(__file__).with_name("plain_driver.py")
+# registration is not the point here: a coarse grid keeps the CPU free for DDS
+CHEAP = {"model": {"checkpoint": "none"}, "data": {"voxel_size": 3.0},
+         "fpfh": {"voxel_size": 3.0, "normal_radius": 6.0, "feature_radius": 9.0},
+         "matching": {"num_samples": 300}, "node": {"queue_size": 20}}
+
+
+def _driver(env, reliability: str, count: int, points: int) -> subprocess.Popen:
+    env = {k: v for k, v in env.items() if k != "FASTRTPS_DEFAULT_PROFILES_FILE"}
+    return subprocess.Popen([sys.executable, str(DRIVER), "/points", reliability, str(count),
+                             str(points), "1.0"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+def _received(rec: Recorder) -> int:
+    return int(rec.run.diagnostics.get("scans_received", 0))
+
+
+@pytest.mark.parametrize("reliability,count,points,expect_qos", [
+    ("reliable", 10, 125_000, "reliable"),  # 2.0 MB, an HDL-64E scan
+    ("best_effort", 5, 2_000, "sensor_data"),
+])
+def test_a_driver_without_the_profile_reaches_the_node(start_node, graph, ros_env,
+                                                       reliability, count, points, expect_qos):
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" in ros_env  # the node runs as documented
+    node = start_node(merge(CHEAP, {}))
+    rec = Recorder(graph.node, lockstep=False, probe=False)
+    wait_ready(node, rec)
+    driver = _driver(ros_env, reliability, count, points)
+    try:
+        wait_for(lambda: _received(rec) >= count, 60 + 3 * count,
+                 f"{count} clouds (diagnostics: {rec.run.diagnostics})", node)
+    finally:
+        out, _ = driver.communicate(timeout=120)
+    assert driver.returncode == 0, out
+    assert f"published {count} clouds of {16 * points} bytes" in out
+    wait_for(lambda: rec.run.diagnostics.get("input_qos", "").endswith(expect_qos), 10,
+             "the input QoS in diagnostics", node)
+    assert _received(rec) == count
+    assert node.stop() == 0
