@@ -22,6 +22,9 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>       <!-- odom -> base on /tf (node.publish_tf) -->
+  <exec_depend>launch_ros</exec_depend>     <!-- launch/*.launch.py, *.launch.xml -->
+  <exec_depend>rviz2</exec_depend>          <!-- rviz/integer_ros.rviz (launch rviz:=true) -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>

@@ -2,7 +2,7 @@
 # The same keys configure the CLI (integer-ros align/evaluate --config THIS) and are
 # documented in integer_ros/config.py, which is the one schema: unknown keys are an error.
 # Nested keys are the ROS parameter names: data.voxel_size, sc2pcr.inlier_threshold, ...
-register:
+/**:   # every node it is given to, namespaced or not (ros2 launch ... namespace:=front)
   ros__parameters:
     data:
       voxel_size: 0.3

@@ -44,6 +44,12 @@ def test_colcon_build_layout_for_ros2_run(tmp_path):
     assert (share / "config" / "fastdds_shm.xml").is_file()
     assert sorted(p.name for p in (share / "config").glob("*.yaml")) == sorted(
         p.name for p in (ROOT / "config").glob("*.yaml"))
+    # `ros2 launch integer_ros register.launch.py` and RViz's -d look here
+    assert sorted(p.name for p in (share / "launch").iterdir()) == sorted(
+        p.name for p in (ROOT / "launch").glob("*.launch.*"))
+    assert {"register.launch.py", "register.launch.xml", "register_adapt.launch.py"} <= {
+        p.name for p in (share / "launch").iterdir()}
+    assert (share / "rviz" / "integer_ros.rviz").is_file()
     site = list((prefix / "lib").glob("python3*/site-packages/integer_ros/__init__.py"))
     assert site, "python package not installed into the prefix"
 
@@ -59,6 +65,30 @@ def test_colcon_build_layout_for_ros2_run(tmp_path):
     assert 'tests="1"' in report and 'failures="0"' in report, report[:500]
 
 
+def test_pip_puts_only_the_integer_ros_cli_on_path(tmp_path):
+    """A wheel (what `pip install .` installs) has one console script: `play`, `register`
+    and `adapt` on PATH would shadow SoX's `play` and say nothing of this package."""
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".venv", ".git", "build", "install", "log", "results", "__pycache__", "*.egg-info",
+        "bags", "test"))
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
+                           "--no-build-isolation", "-w", str(tmp_path / "dist"), str(src)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    import zipfile
+
+    (wheel,) = (tmp_path / "dist").glob("integer_ros-*.whl")
+    with zipfile.ZipFile(wheel) as zf:
+        name = next(n for n in zf.namelist() if n.endswith(".dist-info/entry_points.txt"))
+        entry_points = zf.read(name).decode()
+        data = [n for n in zf.namelist() if ".data/data/share/integer_ros/" in n]
+    scripts = [ln.split("=")[0].strip() for ln in entry_points.splitlines() if "=" in ln]
+    assert scripts == ["integer-ros"], entry_points
+    assert any(n.endswith("launch/register.launch.py") for n in data), data
+    assert any(n.endswith("rviz/integer_ros.rviz") for n in data), data
+
+
 def test_package_xml_is_format3_ament_python():
     import xml.etree.ElementTree as ET
 
@@ -68,7 +98,7 @@ def test_package_xml_is_format3_ament_python():
     assert root.find("export").findtext("build_type") == "ament_python"
     deps = {e.text for e in root.findall("exec_depend")}
     for dep in ("rclpy", "sensor_msgs", "geometry_msgs", "nav_msgs", "std_srvs",
-                "diagnostic_msgs", "python3-numpy"):
+                "diagnostic_msgs", "python3-numpy", "launch_ros", "tf2_msgs", "rviz2"):
         assert dep in deps
 
 

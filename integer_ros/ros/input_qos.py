@@ -26,13 +26,20 @@ def overriding_options() -> QoSOverridingOptions:
     return QoSOverridingOptions(OVERRIDABLE)
 
 
+def fresh(qos: QoSProfile) -> QoSProfile:
+    """A copy: rclpy writes ``qos_overrides`` into the profile it is given, and a shared
+    one would carry one topic's override to every later entity."""
+    return QoSProfile(history=qos.history, depth=qos.depth, reliability=qos.reliability,
+                      durability=qos.durability)
+
+
 def profile(kind: str, reliable_depth: int) -> QoSProfile:
     """``sensor_data`` (best effort, keep last 5) or ``reliable`` (keep last ``reliable_depth``)."""
     if kind == "reliable":
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=reliable_depth,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
-    return qos_profile_sensor_data
+    return fresh(qos_profile_sensor_data)
 
 
 def kind_for_publishers(infos) -> str:

@@ -185,7 +185,7 @@ class RegisterNode(LoopNode, Node):
 
     def _publisher(self, msg_type, topic: str, qos: QoSProfile):
         """A publisher whose QoS ``qos_overrides.<topic>.publisher.*`` may change."""
-        return self.create_publisher(msg_type, topic, qos,
+        return self.create_publisher(msg_type, topic, qos_rules.fresh(qos),
                                      qos_overriding_options=qos_rules.overriding_options())
 
     def _subscribe_input(self, topic: str, callback, kind: str) -> None:

@@ -37,3 +37,126 @@ def test_base_odometry_and_twist_match_the_base_motion():
     assert np.allclose(w0, w_ref) and np.allclose(v0, v_ref, atol=0.1)
     assert frames.covariance(np.eye(6)).shape == (6, 6)
     assert BaseFrame(np.eye(4)).identity and not frames.identity
+
+
+# --------------------------------------------------------------------------- over DDS
+
+def test_transform_stamped_content():
+    pytest.importorskip("geometry_msgs")
+    from integer_ros.ros.msgs import matrix_from_pose, transform_stamped_msg
+
+    T = transform_from_xyz_rpy([1.0, -2.0, 0.5, 0.1, -0.2, 1.0])
+    msg = transform_stamped_msg(T, 1_500_000_000, "odom", "base_link")
+    assert (msg.header.frame_id, msg.child_frame_id) == ("odom", "base_link")
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1, 500_000_000)
+    from geometry_msgs.msg import Pose
+
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (
+        msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z)
+    pose.orientation = msg.transform.rotation
+    assert np.allclose(matrix_from_pose(pose), T)
+
+
+def _tf2_msgs_available() -> bool:
+    try:
+        import tf2_msgs.msg  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def test_publish_tf_true_without_tf2_msgs_is_a_config_error(ros_env):
+    import subprocess
+    import sys
+
+    if _tf2_msgs_available():
+        pytest.skip("tf2_msgs is installed: publish_tf true is valid here")
+    proc = subprocess.run([sys.executable, "-m", "integer_ros", "register", "--ros-args",
+                           "-p", "node.publish_tf:=true"], env=ros_env,
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("register:")]
+    assert lines == ["register: error: node.publish_tf is true, but tf2_msgs cannot be "
+                     "imported: install ros-jazzy-tf2-msgs, or set node.publish_tf to auto "
+                     "or false"], proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+
+
+B_SENSOR = [1.2, 0.0, 1.7, 0.0, 0.0, np.pi / 2]  # the LiDAR turned 90 deg left on the roof
+
+
+@pytest.mark.ros
+def test_base_odometry_tf_and_clouds_over_dds(sim_sequence, graph, start_node):
+    """Three scans; the node with base_frame base_link and a turned sensor."""
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    from integer_ros.io.pointcloud2 import cloud_from_msg
+    from integer_ros.ros.msgs import cloud_to_msg, matrix_from_pose
+    from integer_ros.ros.tools.harness import Recorder
+    from ros_helpers import FAST, merge, read_clouds, reliable, wait_for, wait_ready
+
+    tf_type = None
+    if _tf2_msgs_available():
+        from tf2_msgs.msg import TFMessage as tf_type
+    node = start_node(merge(FAST, {"node": {"base_frame": "base_link", "qos": "reliable",
+                                            "base_T_sensor": B_SENSOR, "invert_tf": True,
+                                            "queue_size": 10}}))
+    g = graph.node
+    clouds_in, tf_in = [], []
+    g.create_subscription(PointCloud2, "/register/cloud_registered", clouds_in.append,
+                          reliable(10))
+    if tf_type is not None:
+        g.create_subscription(tf_type, "/tf", tf_in.append, reliable(100))
+    pub = g.create_publisher(PointCloud2, "/points", reliable(10))
+    rec = Recorder(g, lockstep=False, probe=False)
+    wait_ready(node, rec, [pub])
+    clouds, poses = read_clouds(sim_sequence)
+    NS = 1_000_000_000
+    for k in range(3):
+        pub.publish(cloud_to_msg(clouds[k], stamp_ns=(100 + k) * NS // 10))
+    wait_for(lambda: len(rec.run.odometry) >= 3 and len(clouds_in) >= 3, 120,
+             "3 odometry messages and registered clouds", node)
+    odo = rec.run.odometry[102 * NS // 10].msg
+    assert (odo.header.frame_id, odo.child_frame_id) == ("odom", "base_link")
+    # ground truth of the base: B T_s0^-1 T_s2 B^-1
+    B = transform_from_xyz_rpy(B_SENSOR)
+    T_gt = B @ invert(poses[0]) @ poses[2] @ invert(B)
+    T = matrix_from_pose(odo.pose.pose)
+    assert np.linalg.norm(T[:3, 3] - T_gt[:3, 3]) < 0.3, (T[:3, 3], T_gt[:3, 3])
+    # the sim drives along the sensor's x at ~10 m/s: the base's +y with this mounting
+    v = odo.twist.twist.linear
+    assert 8.0 < v.y < 12.0 and abs(v.x) < 1.5, (v.x, v.y)
+    # the relative pose stays the sensor's T_target_source, in the sensor frame
+    rel = rec.run.relative[102 * NS // 10].msg
+    assert rel.header.frame_id == "velodyne"
+    T_rel_gt = invert(poses[1]) @ poses[2]
+    assert np.linalg.norm(matrix_from_pose(rel.pose.pose)[:3, 3] - T_rel_gt[:3, 3]) < 0.3
+    # the registered scan: in odom, voxelised, where the base's odometry puts it
+    last = clouds_in[-1]
+    assert last.header.frame_id == "odom"
+    pts = cloud_from_msg(last).points
+    assert 100 < len(pts) < len(clouds[2].points)
+    # a late RViz gets the last local map (transient local, depth 1) only after asking:
+    # nothing was built while nobody listened
+    maps = []
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    g.create_subscription(PointCloud2, "/register/local_map", maps.append, latched)
+    pub.publish(cloud_to_msg(clouds[3], stamp_ns=103 * NS // 10))
+    wait_for(lambda: maps, 60, "a local map", node)
+    assert maps[-1].header.frame_id == "odom" and maps[-1].width > 100
+    wait_for(lambda: rec.run.diagnostics.get("scans_processed") == "4", 30, "diagnostics", node)
+    diag = rec.run.diagnostics
+    assert diag["odometry_frame"] == "base_link"
+    if tf_type is None:  # auto: said once in the log, and in every diagnostics message
+        assert diag["tf"].startswith("off: tf2_msgs cannot be imported")
+        log = node.log_path.read_text(errors="replace").splitlines()
+        assert len([ln for ln in log if "WARN" in ln and "TF off: tf2_msgs" in ln]) == 1
+    else:
+        wait_for(lambda: len(tf_in) >= 3, 30, "3 TF messages", node)
+        edge = tf_in[-1].transforms[0]
+        assert (edge.header.frame_id, edge.child_frame_id) == ("base_link", "odom")  # inverted
+    assert node.stop() == 0
