@@ -30,7 +30,7 @@ def _cmd_play(args: argparse.Namespace) -> int:
 def add_verbs(sub) -> None:
     p = sub.add_parser(
         "register", help="run the register node (ROS 2)",
-        description="Start the register node; the same as the `register` console script. "
+        description="Start the register node; the same as `ros2 run integer_ros register`. "
                     "Parameters: --ros-args --params-file config/register.yaml, -p KEY:=VALUE; "
                     "topics, services and QoS: docs/ROS_INTERFACE.md.")
     p.add_argument("--ros-args", dest="ros_args", nargs=argparse.REMAINDER, default=[],

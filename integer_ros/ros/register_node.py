@@ -119,7 +119,7 @@ class RegisterNode(LoopNode, Node):
                             else self.cfg.sc2pcr.inlier_threshold)
 
         self._local_map = LocalMap(n.cloud_voxel_size, n.local_map_scans)
-        self._last_twist = None  # (linear, angular) of the sensor: node.data.deskew
+        self._last_twist = None  # (linear, angular) of the sensor, for data.deskew
         inputs = MutuallyExclusiveCallbackGroup()
         control = MutuallyExclusiveCallbackGroup()
         self._inputs_group = inputs

@@ -117,8 +117,9 @@ def test_params_file_start_sensor_data_input_and_ctrl_c_exit_zero(sim_sequence, 
                                        "node.qos"])
     values = call_service(graph, GetParameters, "/register/get_parameters", req).values
     assert values[0].double_value == 0.6 and values[1].string_value == "map_odom"
-    assert values[2].string_value == "sensor_data"
-    # the default best-effort input hears a reliable publisher (a driver or the player)
+    assert values[2].string_value == "auto"
+    # the default input (auto: best effort until it sees the publishers) hears a reliable
+    # publisher (a driver or the player)
     clouds, _ = read_clouds(sim_sequence)
     for k in range(3):
         pub.publish(cloud_to_msg(clouds[k], stamp_ns=(200 + k) * NS))
