@@ -160,3 +160,20 @@ def test_base_odometry_tf_and_clouds_over_dds(sim_sequence, graph, start_node):
         edge = tf_in[-1].transforms[0]
         assert (edge.header.frame_id, edge.child_frame_id) == ("base_link", "odom")  # inverted
     assert node.stop() == 0
+
+
+def test_local_map_keeps_the_last_scans_on_one_grid():
+    from integer_ros.ros.visual import LocalMap, registered_cloud
+
+    scan = np.random.default_rng(0).uniform(-20, 20, size=(5000, 3)).astype(np.float32)
+    T = make_transform(np.eye(3), [100.0, 0.0, 0.0])
+    cloud = registered_cloud(T, scan, 1.0)
+    assert len(cloud) < len(scan) and np.allclose(cloud.mean(axis=0)[0], 100.0, atol=1.0)
+    m = LocalMap(1.0, max_scans=2)
+    m.add(cloud)
+    m.add(cloud)  # the same place twice: one point per voxel
+    assert len(m.points()) == len(cloud)
+    m.add(cloud + [1000.0, 0.0, 0.0])
+    assert len(m) == 2 and len(m.points()) == 2 * len(cloud)
+    m.clear()
+    assert len(m.points()) == 0
