@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -195,10 +196,16 @@ class RegisterNode(LoopNode, Node):
             self.destroy_subscription(old[0])
         name = self.resolve_topic_name(topic)
         fixed = qos_rules.has_overrides(qos_overrides_of(self), name)
+        switching = self.cfg.node.qos == "auto" and not fixed
         sub = self.create_subscription(
             PointCloud2, topic, callback, qos_rules.profile(kind, self.cfg.node.reliable_depth),
             callback_group=self._inputs_group,
-            qos_overriding_options=qos_rules.overriding_options() if fixed else None)
+            qos_overriding_options=qos_rules.overriding_options() if fixed else None,
+            # a subscription that may be re-created gets no QoS-event waitables: the
+            # executor's threads would race its destruction (InvalidHandle in
+            # add_to_wait_set); auto never subscribes incompatibly anyway
+            event_callbacks=(SubscriptionEventCallbacks(use_default_callbacks=False)
+                             if switching else None))
         self._inputs[topic] = [sub, "overridden" if fixed else kind, callback, name]
 
     def _follow_publishers(self) -> None:

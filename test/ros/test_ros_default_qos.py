@@ -60,3 +60,32 @@ def test_a_driver_without_the_profile_reaches_the_node(start_node, graph, ros_en
              "the input QoS in diagnostics", node)
     assert _received(rec) == count
     assert node.stop() == 0
+
+
+def test_auto_follows_publishers_that_come_and_go(start_node, graph):
+    """Reliable and best-effort publishers in turn: the node re-subscribes each time and
+    keeps running (the executor's threads never see a half-destroyed subscription)."""
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+
+    from plain_driver import cloud
+    from ros_helpers import reliable
+
+    node = start_node(merge(CHEAP, {}))
+    rec = Recorder(graph.node, lockstep=False, probe=False)
+    wait_ready(node, rec)
+    msg = cloud(2000)
+    for k in range(6):
+        qos = reliable(10) if k % 2 == 0 else qos_profile_sensor_data
+        want = "reliable" if k % 2 == 0 else "sensor_data"
+        pub = graph.node.create_publisher(PointCloud2, "/points", qos)
+        wait_for(lambda: rec.run.diagnostics.get("input_qos", "").endswith(want), 30,
+                 f"the input to turn {want} ({rec.run.diagnostics.get('input_qos')})", node)
+        msg.header.stamp.sec = k + 1
+        pub.publish(msg)
+        wait_for(lambda: int(rec.run.diagnostics.get("scans_received", 0)) >= k + 1, 30,
+                 f"cloud {k + 1}", node)
+        graph.node.destroy_publisher(pub)
+    assert int(rec.run.diagnostics["input_qos_switches"]) >= 5
+    assert node.stop() == 0
+    assert "Traceback" not in node.log_path.read_text(errors="replace")
