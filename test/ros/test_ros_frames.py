@@ -177,3 +177,23 @@ def test_local_map_keeps_the_last_scans_on_one_grid():
     assert len(m) == 2 and len(m.points()) == 2 * len(cloud)
     m.clear()
     assert len(m.points()) == 0
+
+
+def test_frames_visual_and_deskew_import_without_rclpy():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in ('rclpy', 'sensor_msgs', 'geometry_msgs', 'nav_msgs',\n"
+        "                                  'tf2_msgs', 'builtin_interfaces'):\n"
+        "            raise ImportError('blocked: ' + name)\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import integer_ros.ros.frames, integer_ros.ros.visual, integer_ros.registration.deskew\n"
+        "print('ok')\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parents[2],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
