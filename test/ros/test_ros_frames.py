@@ -197,3 +197,19 @@ def test_frames_visual_and_deskew_import_without_rclpy():
     proc = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parents[2],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+def test_node_frame_parameters_validate():
+    from integer_ros.config import RegisterNodeConfig, from_dict
+    from integer_ros.errors import ConfigError
+
+    cfg = from_dict(RegisterNodeConfig, {"node": {"publish_tf": True}})
+    assert cfg.node.publish_tf == "true"  # YAML `publish_tf: true`
+    assert from_dict(RegisterNodeConfig, {"node": {"publish_tf": False}}).node.publish_tf == "false"
+    assert RegisterNodeConfig().node.publish_tf == "auto"
+    with pytest.raises(ConfigError, match="node.publish_tf 'maybe'"):
+        from_dict(RegisterNodeConfig, {"node": {"publish_tf": "maybe"}})
+    with pytest.raises(ConfigError, match="base_T_sensor needs 6 numbers"):
+        from_dict(RegisterNodeConfig, {"node": {"base_T_sensor": [1.0, 2.0, 3.0]}})
+    with pytest.raises(ConfigError, match="expected true/false"):
+        from_dict(RegisterNodeConfig, {"node": {"invert_tf": "yes"}})
