@@ -12,7 +12,7 @@ DOMAIN := $(shell echo $$(( (RANDOM % 200) + 1 )))
 SAMPLE_BAG ?= bags/sample_hdl64
 PYTEST_ARGS ?= -m "not slow"
 
-.PHONY: venv demo test test-all colcon sample-bag kitti-bag clean
+.PHONY: venv demo test test-slow test-all colcon sample-bag kitti-bag clean
 
 $(VENV)/.installed: requirements.txt requirements-ros.txt setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,8 +26,13 @@ venv: $(VENV)/.installed
 demo: venv
 	ROS_DOMAIN_ID=$(DOMAIN) $(BIN)/integer-ros demo --bag $(SAMPLE_BAG)
 
+# INTEGER_ROS_REQUIRE_ROS=1: a broken ROS stack fails the run instead of skipping its tests.
 test: venv
-	ROS_DOMAIN_ID=$(DOMAIN) $(PY) -m pytest -q $(PYTEST_ARGS)
+	INTEGER_ROS_REQUIRE_ROS=1 ROS_DOMAIN_ID=$(DOMAIN) $(PY) -m pytest -q $(PYTEST_ARGS)
+
+# The slow checks (DDP kill/resume, adapt experiment and soak, shipped-weights regression).
+test-slow: venv
+	INTEGER_ROS_REQUIRE_ROS=1 ROS_DOMAIN_ID=$(DOMAIN) $(PY) -m pytest -q -m slow
 
 test-all: PYTEST_ARGS :=
 test-all: test

@@ -25,6 +25,18 @@ from integer_ros.geometry import invert, make_transform, rotation_about_axis  # 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
+def pytest_configure(config) -> None:
+    """With INTEGER_ROS_REQUIRE_ROS=1 a missing ROS stack fails the run before any skip.
+
+    (test/ros/conftest.py may already have stopped the run: ``import_ros`` exits too.)"""
+    from ros_support import ros_problems, ros_required, stop
+
+    if ros_required():
+        problems = ros_problems()
+        if problems:
+            stop(problems)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def ros_env() -> dict[str, str]:
     """The ROS variables of this session (set above, re-asserted here)."""

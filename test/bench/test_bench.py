@@ -10,6 +10,7 @@ import pytest
 
 from integer_ros.bench.common import RANDOM_WEIGHTS
 from integer_ros.cli.main import main
+from ros_support import import_ros
 
 QUICK = ["--repeats", "1", "--scan-source", "sim", "--points", "3000"]
 
@@ -114,7 +115,7 @@ def test_alternatives_section_compares_methods_on_pairs_with_ground_truth(tmp_pa
 
 @pytest.mark.ros
 def test_memory_section_reads_the_peak_rss_of_both_nodes(tmp_path, capsys):
-    pytest.importorskip("rclpy")
+    import_ros("rclpy")
     data, text = bench(tmp_path, capsys, "--sections", "memory", "--scans", "3",
                        "--scan-source", "sim", "--points", "3000")
     rows = {r["node"]: r for r in data["memory"]["rows"]}

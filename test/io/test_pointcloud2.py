@@ -11,6 +11,7 @@ from integer_ros.io.cloud import Cloud
 from integer_ros.errors import CloudFormatError
 from integer_ros.io.pointcloud2 import (FLOAT32, FLOAT64, INT16, INT32, UINT8, UINT16, UINT32,
                                      cloud_from_msg, encode_fields)
+from ros_support import import_ros
 
 DATATYPE = {"i1": 1, "u1": UINT8, "i2": INT16, "u2": UINT16, "i4": INT32, "u4": UINT32,
             "f4": FLOAT32, "f8": FLOAT64}
@@ -237,7 +238,7 @@ def test_encode_minimal_cloud_has_zero_intensity():
 
 
 def test_rclpy_message():
-    msgs = pytest.importorskip("sensor_msgs.msg", reason="ROS 2 sensor_msgs not installed")
+    msgs = import_ros("sensor_msgs.msg")
     cloud = full_cloud()
     fields, point_step, data = encode_fields(cloud)
     msg = msgs.PointCloud2()

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+from ros_support import import_ros  # noqa: E402
+
+rclpy = import_ros("rclpy")  # a skip only where INTEGER_ROS_REQUIRE_ROS is unset
 
 from integer_ros import config as C  # noqa: E402
 from integer_ros.io.cloud import Cloud  # noqa: E402
