@@ -8,6 +8,7 @@ import pytest
 
 from integer_ros.io import bag
 from integer_ros.errors import BagError, DatasetError
+from test_reliability_files import assert_error_or_exact_prefix
 
 START = 1_650_000_000 * 10**9
 
@@ -147,6 +148,8 @@ def test_any_flipped_byte_is_caught(kitti_sequence, tmp_path):
     truth = kitti_sequence(n_frames=2, n_points=50)
     summary = bag.convert_kitti(truth, tmp_path / "small")
     data = summary.mcap.read_bytes()
+    full = list(bag.iter_scans(summary.bag))
+    assert len(full) == 2
     target = tmp_path / "flip.mcap"
     for pos in sorted(set(np.linspace(0, len(data) - 1, 60).astype(int))):
         damaged = bytearray(data)
@@ -154,10 +157,7 @@ def test_any_flipped_byte_is_caught(kitti_sequence, tmp_path):
         target.write_bytes(damaged)
         with pytest.raises(BagError, match="flip.mcap"):
             bag.validate_mcap(target)
-        try:
-            list(bag.iter_scans(target))
-        except BagError:
-            pass
+        assert_error_or_exact_prefix(target, full)
 
 
 def test_unsealed_mcap_from_the_mcap_library_validates(tmp_path):

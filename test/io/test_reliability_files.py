@@ -9,6 +9,25 @@ from integer_ros.errors import BagError
 MAGIC = b"\x89MCAP0\r\n"
 
 
+def clouds_equal(a, b) -> bool:
+    return (a.stamp_ns == b.stamp_ns and a.frame_id == b.frame_id
+            and np.array_equal(a.points, b.points)
+            and (a.intensity is None) == (b.intensity is None)
+            and (a.intensity is None or np.array_equal(a.intensity, b.intensity)))
+
+
+def assert_error_or_exact_prefix(path, full: list) -> None:
+    """Reading a damaged bag raises a BagError naming it, or yields an exact prefix of
+    the intact bag's clouds: never a changed cloud, never a cloud that was not there."""
+    got = []
+    try:
+        for cloud in bag.iter_scans(path):
+            got.append(cloud)
+    except BagError as err:
+        assert path.name in str(err), str(err)
+    assert len(got) <= len(full), (len(got), len(full))
+    for k, (a, b) in enumerate(zip(got, full)):
+        assert clouds_equal(a, b), f"{path.name}: cloud {k} differs from the intact bag's"
 
 
 def _mcap_bytes(kitti_sequence, tmp_path):
@@ -20,6 +39,8 @@ def _mcap_bytes(kitti_sequence, tmp_path):
 def test_truncation_at_any_offset_is_a_bag_error_naming_file_and_offset(kitti_sequence,
                                                                         tmp_path):
     data = _mcap_bytes(kitti_sequence, tmp_path)
+    full = list(bag.iter_scans(tmp_path / "small"))
+    assert len(full) == 3
     target = tmp_path / "cut.mcap"
     cuts = sorted(set(np.linspace(0, len(data) - 1, 80).astype(int)))
     for cut in cuts:
@@ -27,10 +48,7 @@ def test_truncation_at_any_offset_is_a_bag_error_naming_file_and_offset(kitti_se
         with pytest.raises(BagError, match="cut.mcap") as err:
             bag.validate_mcap(target)
         assert "offset" in str(err.value), str(err.value)
-        try:  # the reader: a BagError or (never) a silent partial read of a cut file
-            list(bag.iter_scans(target))
-        except BagError as read_err:
-            assert "cut.mcap" in str(read_err)
+        assert_error_or_exact_prefix(target, full)
 
 
 @pytest.mark.parametrize("seed", range(20))
