@@ -1,4 +1,8 @@
-"""kill -9 a process that writes rotated checkpoints in a loop, repeatedly: nothing broken."""
+"""kill -9 a process that writes rotated checkpoints in a loop, repeatedly: nothing broken.
+
+The kills repeat until at least ``MID_WRITE`` of them have landed mid-write (a temp file
+left behind proves the process died between creating it and its rename), so the test
+cannot pass on kills that all fell between two writes."""
 
 import os
 import random
@@ -11,7 +15,9 @@ from pathlib import Path
 from integer_ros.train.adapt.core import CheckpointRotation
 from integer_ros.model.checkpoint import load_checkpoint
 
-KILLS = 8
+KILLS = 8  # at least this many kills
+MID_WRITE = 2  # ... of which this many mid-write
+MAX_KILLS = 40
 KEEP = 3
 
 # The adapt node's write path: save_checkpoint to the rotation's next name, then prune.
@@ -47,14 +53,16 @@ def _start(folder: Path) -> subprocess.Popen:
 def test_checkpoint_writer_survives_kill_9_mid_write(tmp_path):
     rng = random.Random(8)
     rotation = CheckpointRotation(tmp_path, KEEP)
-    temps_seen, last_step = 0, -1
-    for _ in range(KILLS):
+    temps_seen, mid_write, kills, last_step = 0, 0, 0, -1
+    while kills < MAX_KILLS and (kills < KILLS or mid_write < MID_WRITE):
+        kills += 1
         proc = _start(tmp_path)
         time.sleep(rng.uniform(0.2, 1.2))
         proc.send_signal(signal.SIGKILL)
         assert proc.wait(10) == -signal.SIGKILL
         temps = list(tmp_path.glob(".*.tmp"))
         temps_seen += len(temps)
+        mid_write += bool(temps)
         found = rotation.checkpoints()
         assert found, "no checkpoint survived"
         assert not {p.name for p in found} & {p.name for p in temps}
@@ -68,5 +76,7 @@ def test_checkpoint_writer_survives_kill_9_mid_write(tmp_path):
         assert len(found) <= KEEP + 1
         rotation.clean_temp()  # what the adapt node does at start
         assert not list(tmp_path.glob(".*.tmp"))
+    assert mid_write >= MID_WRITE, f"{kills} kills, none of {MID_WRITE} landed mid-write"
     assert last_step >= KILLS  # every run wrote something
-    print(f"{KILLS} kills, {temps_seen} interrupted temp files, newest step {last_step}")
+    print(f"{kills} kills, {mid_write} mid-write ({temps_seen} temp files), newest step "
+          f"{last_step}")

@@ -55,10 +55,11 @@ def test_short_register_soak_reports_real_figures(tiny_bag, tmp_path, capsys):
     assert report["warmup_scans"] == 4 and v["judged_samples"] == 19 and v["window_samples"] == 2
     assert v["threads_start"] > 1 and v["fds_start"] > 3 and v["rss_baseline_kb"] > 50_000
     assert v["rss_end_kb"] == samples[-1]["rss_kb"] and v["rss_max_kb"] >= v["rss_end_kb"]
-    assert report["passed"] == (not report["reasons"]) and rc == (0 if report["passed"] else 1)
+    # a healthy node over 40 scans: PASS, exit 0 (a leak of ~1 MB a scan fails it)
+    assert report["passed"] and not report["reasons"] and rc == 0, report["reasons"]
     assert report["bag_scans"] == 6 and 0 < report["points_per_scan_median"] < 1500
     printed = capsys.readouterr().out
-    assert "RSS growth after warm-up" in printed and ("PASS" in printed or "FAIL" in printed)
+    assert "RSS growth after warm-up" in printed and "PASS" in printed and "FAIL" not in printed
     results = tmp_path / "results" / "latest"
     assert (results / "register_node.log").is_file() and (results / "report.json").is_file()
     assert "qos: reliable" in (results / "register_params.yaml").read_text()
