@@ -48,6 +48,18 @@ def _is_bad(msg) -> bool:
             return True
 
 
+def _too_sparse(msgs) -> int:
+    """Decodable messages with too few keypoints to register, by the node's registrator."""
+    from integer_ros.config import RegisterNodeConfig, from_dict
+    from integer_ros.registration.registrator import Registrator
+    from integer_ros.ros.register_node import MIN_SAMPLES
+
+    reg = Registrator(from_dict(RegisterNodeConfig, FAST))
+    with np.errstate(all="ignore"):
+        return sum(len(reg.describe(cloud_from_msg(m).points).sample) < MIN_SAMPLES
+                   for m in msgs)
+
+
 def test_fuzz_corpus_through_the_register_node(sim_sequence, graph, start_node):
     from sensor_msgs.msg import PointCloud2
 
@@ -79,7 +91,13 @@ def test_fuzz_corpus_through_the_register_node(sim_sequence, graph, start_node):
     wait_until(lambda: int(run.diagnostics.get("bad_messages", 0)) >= expected_bad, 15,
                f"{expected_bad} bad messages counted", node)
     wait_until(lambda: run.diagnostics.get("queue_depth") == "0", 60, "an empty queue", node)
-    assert int(run.diagnostics["bad_messages"]) <= expected_bad + decodable
+    # exactly the undecodable ones plus the decodable ones the node's own describe finds
+    # too sparse, less those the queue dropped before the worker reached them
+    sparse = _too_sparse([m for m in msgs if not _is_bad(m)])
+    bad, dropped = int(run.diagnostics["bad_messages"]), int(run.diagnostics["dropped_scans"])
+    assert sparse < decodable
+    assert expected_bad + sparse - dropped <= bad <= expected_bad + sparse, (
+        bad, expected_bad, sparse, dropped)
     # good scans after the storm are processed normally: the first re-anchors the
     # odometry on itself (its pair with the last fuzz cloud is not trusted), the second
     # registers onto it and is chained into odometry
