@@ -51,21 +51,74 @@ def test_window_rate_topics_and_clock_from_a_bare_mcap_file(sim_bag, graph, ros_
     assert clock and all(stamp_to_ns(m.clock) >= first + NS // 2 for _, m in clock)
 
 
-def test_loop_replays_until_ctrl_c_and_recorded_qos(sim_bag, graph, ros_env):
-    from geometry_msgs.msg import PoseStamped
+def _best_effort_copy(bag: Path, out: Path) -> Path:
+    """``bag``'s /gt/pose rewritten as if recorded from a best-effort, depth-5 publisher
+    (the QoS in metadata.yaml and in the MCAP channel, as rosbag2 records it)."""
+    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                    QosReliability, QosTime)
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-    poses = _listen(graph, "/gt/pose", PoseStamped)
+    forever = QosTime(9223372036, 854775807)
+    qos = Qos(QosHistory.KEEP_LAST, 5, QosReliability.BEST_EFFORT, QosDurability.VOLATILE,
+              forever, forever, QosLiveliness.AUTOMATIC, forever, False)
+    with Reader(bag) as reader, Writer(out, version=9,
+                                       storage_plugin=StoragePlugin.MCAP) as writer:
+        (conn,) = [c for c in reader.connections if c.topic == "/gt/pose"]
+        new = writer.add_connection("/gt/pose", conn.msgtype, msgdef=conn.msgdef.data,
+                                    rihs01=conn.digest, offered_qos_profiles=[qos])
+        for _, t, raw in reader.messages(connections=[conn]):
+            writer.write(new, t, raw)
+    return out
+
+
+def _offered(graph, topic: str) -> list:
+    return [i.qos_profile for i in graph.node.get_publishers_info_by_topic(topic)]
+
+
+def test_loop_replays_until_ctrl_c_and_recorded_qos(sim_bag, graph, ros_env, tmp_path):
+    """--qos recorded offers the bag's recorded best-effort QoS, not the reliable default:
+    the publisher on the graph says so, and a reliable subscriber never matches it."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import ReliabilityPolicy, qos_profile_sensor_data
+
+    bag = _best_effort_copy(Path(sim_bag), tmp_path / "best_effort_bag")
+    poses = _listen(graph, "/gt/pose", PoseStamped, qos_profile_sensor_data)
+    strict = _listen(graph, "/gt/pose", PoseStamped, reliable(200))
     play = Path(sys.executable).with_name("play")
     cmd = [str(play)] if play.exists() else [sys.executable, "-m", "integer_ros.ros.player"]
-    proc = subprocess.Popen(cmd + [str(sim_bag), "--topics", "/gt/pose", "--loop", "--rate",
+    proc = subprocess.Popen(cmd + [str(bag), "--topics", "/gt/pose", "--loop", "--rate",
                                    "10", "--qos", "recorded", "--quiet"], env=ros_env,
                             stderr=subprocess.PIPE, text=True)
     try:
         wait_until(lambda: len(poses) > FRAMES + 5, 30, "a second pass of the bag")
+        offered = _offered(graph, "/gt/pose")
     finally:
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
+    assert [q.reliability for q in offered] == [ReliabilityPolicy.BEST_EFFORT]
+    assert strict == []  # reliable readers do not match a best-effort writer
+
+
+def test_qos_reliable_overrides_the_recorded_offer(sim_bag, graph, ros_env, tmp_path):
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import ReliabilityPolicy
+
+    bag = _best_effort_copy(Path(sim_bag), tmp_path / "best_effort_bag")
+    poses = _listen(graph, "/gt/pose", PoseStamped, reliable(200))
+    play = Path(sys.executable).with_name("play")
+    cmd = [str(play)] if play.exists() else [sys.executable, "-m", "integer_ros.ros.player"]
+    proc = subprocess.Popen(cmd + [str(bag), "--topics", "/gt/pose", "--loop", "--rate",
+                                   "10", "--qos", "reliable", "--quiet"], env=ros_env,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        wait_until(lambda: len(poses) > 5, 30, "poses on a reliable subscriber")
+        offered = _offered(graph, "/gt/pose")
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert [q.reliability for q in offered] == [ReliabilityPolicy.RELIABLE]
 
 
 @pytest.mark.parametrize("args, message", [
