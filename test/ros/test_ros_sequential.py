@@ -16,6 +16,7 @@ from integer_ros.ros.msgs import covariance_from_msg, matrix_from_pose
 from ros_helpers import FAST, FRAMES, errors_vs_truth, merge, wait_ready, wait_until
 
 pytestmark = pytest.mark.ros
+DRIFT_M = 2.5
 
 
 def test_replayed_bag_gives_relative_poses_and_odometry_matching_ground_truth(
@@ -59,7 +60,8 @@ def test_replayed_bag_gives_relative_poses_and_odometry_matching_ground_truth(
     assert last.header.frame_id == "odom" and last.child_frame_id == "velodyne"
     T_gt = invert(T_world[0]) @ T_world[-1]
     drift = np.linalg.norm(matrix_from_pose(last.pose.pose)[:3, 3] - T_gt[:3, 3])
-    assert drift < 0.1 * np.linalg.norm(T_gt[:3, 3]) + 0.5
+    print(f"odometry drift {drift:.3f} m over {np.linalg.norm(T_gt[:3, 3]):.1f} m")
+    assert drift < DRIFT_M, f"drift {drift:.3f} m over {np.linalg.norm(T_gt[:3, 3]):.1f} m"
     assert last.twist.twist.linear.x == pytest.approx(10.0, abs=2.0)  # ~10 m/s forward
     wait_until(lambda: paths and len(paths[-1].poses) == FRAMES, 10, "the full path", node)
     assert paths[-1].header.frame_id == "odom"

@@ -27,6 +27,7 @@ def test_variant_overrides_switch_exactly_one_component(tmp_path):
 
 def test_ablate_trains_scores_and_tabulates(tmp_path, capsys):
     from integer_ros.io.bag import convert_kitti
+    from integer_ros.train.logs import read_log
     from integer_ros.train.trainer import train
     from test_train_smoke import smoke_config
 
@@ -49,8 +50,17 @@ def test_ablate_trains_scores_and_tabulates(tmp_path, capsys):
     assert [r["variant"] for r in data["rows"]] == ["full", "no_fgc"]
     for r in data["rows"]:
         assert (out / r["variant"] / "student.pt").is_file()
-        tir = r["tir_first"]  # NaN when the toy teacher found no pseudo-label to score
-        assert tir != tir or 0.0 <= tir <= 1.0
+        # the table's tIR is the log's: the mean over the head of stage 2 (1 of 2 steps)
+        # of the steps with pseudo-labels; NaN only where that head has no label at all
+        ts = [x for x in read_log(out / r["variant"] / "log.csv") if x["stage"] == "ts"]
+        assert len(ts) == 2
+        tirs = [float(x["tir"]) for x in ts[:1] if float(x["num_labels"]) > 0]
+        assert all(0.0 <= t <= 1.0 for t in tirs), tirs  # a labelled step with poses: finite
+        tir = r["tir_first"]
+        if tirs:
+            assert tir == pytest.approx(sum(tirs) / len(tirs)), (tir, tirs)
+        else:
+            assert tir != tir, tir
         assert r["summary"]["pairs"] > 0
     assert set(VARIANTS) >= {"full", "no_abcont", "no_pbsa", "no_fgc", "no_mds", "no_sti"}
 
