@@ -105,8 +105,7 @@ def test_qos_reliable_overrides_the_recorded_offer(sim_bag, graph, ros_env, tmp_
 
     bag = _best_effort_copy(Path(sim_bag), tmp_path / "best_effort_bag")
     poses = _listen(graph, "/gt/pose", PoseStamped, reliable(200))
-    play = Path(sys.executable).with_name("play")
-    cmd = [str(play)] if play.exists() else [sys.executable, "-m", "integer_ros.ros.player"]
+    cmd = [sys.executable, "-m", "integer_ros.cli.play"]
     proc = subprocess.Popen(cmd + [str(bag), "--topics", "/gt/pose", "--loop", "--rate",
                                    "10", "--qos", "reliable", "--quiet"], env=ros_env,
                             stderr=subprocess.PIPE, text=True)
