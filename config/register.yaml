@@ -48,7 +48,7 @@ register:
       ransac_n: 3
       mutual_filter: false
     registration:
-      method: learned
+      method: learned          # learned | fpfh | fpfh-ransac | auto (FPFH too when learned is weak)
       min_inliers: 50
       min_inlier_ratio: 0.0
       min_constraint_ratio: 0.01
@@ -60,6 +60,9 @@ register:
       yaw_switch_margin: 0.05
       overlap_height: 0.7
       pose_alternatives: 0
+      auto_min_inliers: 100    # method auto: FPFH also runs below this many inliers,
+      auto_min_overlap: 0.4    # or below this above-ground overlap (or not converged)
+      auto_switch_margin: 0.02 # FPFH's pose needs this much more overlap to replace it
     node:
       mode: sequential
       keyframe_distance: 0.0

@@ -1,0 +1,97 @@
+"""Registration method ``auto`` against ``learned`` and FPFH on the pairs of one bag.
+
+    python scripts/auto_report.py BAG [BINS] [MAX_PAIRS_PER_BIN] [PAIR_STRIDE]
+
+Each pair runs ``learned`` and ``auto`` back to back, every scan described afresh, so
+their times share the machine's load; the ratio of median times is the cost of ``auto``.
+FPFH + SC2-PCR also runs on every pair (untimed), which gives the sweep: RR of ``auto``
+and the share of pairs that run FPFH for other ``auto_min_overlap`` /
+``auto_min_inliers`` values, from the same numbers (the choice is a pure function of
+them; registration/auto.py).
+"""
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from integer_ros.cli.evaluate import load_sequence
+from integer_ros.config import RegisterNodeConfig, load_config
+from integer_ros.evaluation.metrics import make_pairs, parse_edges, score_pair
+from integer_ros.registration.auto import fpfh_wins, is_weak
+from integer_ros.registration.overlap import overlap
+from integer_ros.registration.registrator import Registrator
+
+SWEEP = [(0.4, 100), (0.3, 100), (0.3, 50), (0.3, 30), (0.2, 30), (0.5, 100)]
+
+
+def main(argv):
+    bag = Path(argv[1])
+    edges = parse_edges(argv[2] if len(argv) > 2 else "5,10,20,30,40,50")
+    per_bin = int(argv[3]) if len(argv) > 3 else 6
+    stride = int(argv[4]) if len(argv) > 4 else 3
+    clouds, T, _ = load_sequence(bag, "/points", "/gt/pose")
+    pairs = make_pairs(T, edges, stride, per_bin)
+    cfg = load_config(RegisterNodeConfig, None, ["registration.method=auto"])
+    auto = Registrator(cfg)
+    learned = Registrator(dataclasses.replace(
+        cfg, registration=dataclasses.replace(cfg.registration, method="learned")))
+    rows = []
+    for k, p in enumerate(pairs):
+        src, tgt = clouds[p.source].points, clouds[p.target].points
+        t0 = time.perf_counter()
+        r_l = learned.register(src, tgt)
+        t_l = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        s, t = auto.describe(src), auto.describe(tgt)
+        r_a = auto.register_features(s, t)
+        t_a = time.perf_counter() - t0
+        r_f = auto._register_once(auto._classical(s), auto._classical(t))
+        r_f.overlap = overlap(s.keypoints, t.keypoints, r_f.T_target_source,
+                              cfg.sc2pcr.inlier_threshold, cfg.registration.overlap_height)
+        r_l.overlap = overlap(s.keypoints, t.keypoints, r_l.T_target_source,
+                              cfg.sc2pcr.inlier_threshold, cfg.registration.overlap_height)
+        ok = [score_pair(p, r.T_target_source, r.converged, r.num_inliers, 0.0).success
+              for r in (r_l, r_a, r_f)]
+        rows.append((p.bin, r_l, r_f, ok, t_l, t_a, r_a.path))
+        print(f"pair {k + 1}/{len(pairs)} bin {p.bin}: learned {ok[0]} auto {ok[1]} "
+              f"({r_a.path}) fpfh {ok[2]}  {t_l:.2f} s / {t_a:.2f} s", flush=True)
+    report(rows, edges, cfg)
+
+
+def _rr(bins, ok, n_bins):
+    return [100.0 * np.mean([o for b, o in zip(bins, ok) if b == i]) for i in range(n_bins)]
+
+
+def report(rows, edges, cfg):
+    n = len(edges) - 1
+    bins = [r[0] for r in rows]
+    for name, col in (("learned", 0), ("auto", 1), ("fpfh", 2)):
+        rr = _rr(bins, [r[3][col] for r in rows], n)
+        print(f"{name:8s} RR per bin " + " ".join(f"{x:5.1f}" for x in rr)
+              + f" | mRR {np.mean(rr):5.1f}")
+    t_l = np.median([r[4] for r in rows])
+    t_a = np.median([r[5] for r in rows])
+    ran = np.mean([is_weak(r[1], cfg.registration) for r in rows])
+    print(f"median s/pair: learned {t_l:.2f}, auto {t_a:.2f}, ratio {t_a / t_l:.2f}; "
+          f"FPFH ran on {100 * ran:.0f} % of pairs")
+    for thr_o, thr_i in SWEEP:
+        r = dataclasses.replace(cfg.registration, auto_min_overlap=thr_o,
+                                auto_min_inliers=thr_i)
+        ok, runs = [], 0
+        for _b, r_l, r_f, o, *_ in rows:
+            weak = is_weak(r_l, r)
+            runs += weak
+            ok.append(o[2] if weak and fpfh_wins(r_l, r_f, r.auto_switch_margin) else o[0])
+        rr = _rr(bins, ok, n)
+        print(f"auto_min_overlap {thr_o:.2f} auto_min_inliers {thr_i:3d}: RR "
+              + " ".join(f"{x:5.1f}" for x in rr) + f" | mRR {np.mean(rr):5.1f} | FPFH on "
+              f"{100 * runs / len(rows):.0f} %")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        sys.exit(__doc__)
+    main(sys.argv)
