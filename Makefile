@@ -47,5 +47,12 @@ kitti-bag: venv
 	test -n "$(KITTI)" || (echo "set KITTI=/path/to/sequences/NN" && exit 2)
 	$(BIN)/integer-ros convert-kitti $(KITTI) bags/kitti_$(notdir $(KITTI))
 
+# Train the student on one CUDA GPU in ~10 min, from the repo alone (simulates its data):
+# make train-gpu OUT=results/gpu   (DEVICE=cpu STEPS=2 FRAMES=4: a CPU smoke run)
+.PHONY: train-gpu
+train-gpu:
+	test -n "$(OUT)" || (echo "set OUT=/path/to/results" && exit 2)
+	bash scripts/train_gpu.sh $(OUT)
+
 clean:
 	rm -rf build install log results .pytest_cache
