@@ -4,15 +4,17 @@
 # 1. simulates a mix of sensors and motions (HDL-64 and 128-beam car drives with large
 #    turns, a wide-FOV hand-held sensor and a small robot in small cluttered scenes,
 #    an HDL-32 drive; plus HDL-64 along real KITTI trajectories when their poses are at
-#    $KITTI_POSES, default ../shared/data/kitti_gt_poses) into OUT/data,
+#    $KITTI_POSES, default ../shared/data/kitti_gt_poses) into $DATA (default OUT/data),
 # 2. runs the recipe config/train_gpu.yaml (STI, then teacher-student with FGCM, ABCont,
 #    MDS, rotation augmentation) with wall-clock caps per stage,
 # 3. leaves OUT/student.pt (load it with --weights OUT/student.pt), OUT/teacher_sti.pt,
 #    OUT/snapshots/, OUT/last.pt (rerun the same command to resume), OUT/log.csv.
 # Knobs (environment): DEVICE (cuda | cpu: a CPU run, e.g. for a smoke test), STEPS (both
-# stages' step count, e.g. 2), FRAMES (scans per simulated sequence, default 150),
-# STI_SECONDS / TS_SECONDS (stage caps, default 180 / 330), THREADS, PYTHON, EXTRA (more
-# `--set key=value` arguments for integer-ros train).
+# stages' step count, e.g. 2), FRAMES (scans per simulated sequence, default 120),
+# STI_SECONDS / TS_SECONDS (stage caps, default 150 / 270: with the simulation, ~9 min),
+# DATA (simulated sequences and the frame cache, ~2 GB: put it outside OUT to keep OUT to
+# the weights and logs), THREADS, PYTHON, EXTRA (more `--set key=value` arguments for
+# integer-ros train).
 set -euo pipefail
 
 OUT=${1:?usage: bash scripts/train_gpu.sh OUT}
@@ -22,9 +24,10 @@ if [[ -z "${PYTHON:-}" ]]; then
   [[ -x "$ROOT/.venv/bin/python" ]] && PYTHON="$ROOT/.venv/bin/python"
 fi
 DEVICE=${DEVICE:-cuda}
-FRAMES=${FRAMES:-150}
-STI_SECONDS=${STI_SECONDS:-180}
-TS_SECONDS=${TS_SECONDS:-330}
+FRAMES=${FRAMES:-120}
+STI_SECONDS=${STI_SECONDS:-150}
+TS_SECONDS=${TS_SECONDS:-270}
+DATA=${DATA:-$OUT/data}
 KITTI_POSES=${KITTI_POSES:-$ROOT/../shared/data/kitti_gt_poses}
 export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 export INTEGER_ROS_KITTI_POSES="$KITTI_POSES"
@@ -48,7 +51,7 @@ if [[ "$DEVICE" == cuda* ]]; then
 fi
 THREADS=${THREADS:-$(( $(nproc) < 8 ? $(nproc) : 8 ))}
 
-mkdir -p "$OUT/data"
+mkdir -p "$OUT" "$DATA"
 LOG="$OUT/train.log"
 echo "train_gpu: device $DEVICE, $FRAMES scans per sequence, logs in $LOG" | tee -a "$LOG"
 
@@ -71,9 +74,9 @@ simulate() {  # name config overrides...
   local name=$1 config=$2; shift 2
   local sets=()
   for kv in "$@"; do sets+=(--set "$kv"); done
-  if [[ -f "$OUT/data/$name/times.txt" ]]; then return 0; fi  # done by an earlier run
-  "$PYTHON" -m integer_ros simulate "$OUT/data/$name" --config "$ROOT/$config" \
-    --frames "$FRAMES" --quiet --force "${sets[@]}" >> "$OUT/data/$name.log" 2>&1
+  if [[ -f "$DATA/$name/times.txt" ]]; then return 0; fi  # done by an earlier run
+  "$PYTHON" -m integer_ros simulate "$DATA/$name" --config "$ROOT/$config" \
+    --frames "$FRAMES" --quiet --force "${sets[@]}" >> "$DATA/$name.log" 2>&1
 }
 
 pids=() names=() sources=()
@@ -81,17 +84,17 @@ for entry in "${SEQS[@]}"; do
   IFS='|' read -r name config overrides <<< "$entry"
   # shellcheck disable=SC2086  # the overrides are words
   simulate "$name" "$config" $overrides &
-  pids+=($!) names+=("$name") sources+=(--source "$OUT/data/$name")
+  pids+=($!) names+=("$name") sources+=(--source "$DATA/$name")
 done
 for k in "${!pids[@]}"; do
   if ! wait "${pids[$k]}"; then
-    echo "train_gpu: simulating ${names[$k]} failed, see $OUT/data/${names[$k]}.log" >&2
+    echo "train_gpu: simulating ${names[$k]} failed, see $DATA/${names[$k]}.log" >&2
     exit 1
   fi
 done
 echo "train_gpu: simulated ${#names[@]} sequences (${names[*]})" | tee -a "$LOG"
 
-sets=(--set "frames.cache_dir=$OUT/cache" --set "model.num_threads=$THREADS"
+sets=(--set "frames.cache_dir=$DATA/cache" --set "model.num_threads=$THREADS"
       --set "sti.max_seconds=$STI_SECONDS" --set "teacher_student.max_seconds=$TS_SECONDS")
 if [[ -n "${STEPS:-}" ]]; then
   sets+=(--set "sti.steps=$STEPS" --set "teacher_student.steps=$STEPS"
