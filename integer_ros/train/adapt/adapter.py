@@ -39,6 +39,7 @@ from integer_ros.train.data import crop_scan, step_rng, thin_cropped
 
 ADAPT_STREAM = 22  # rng stream of the buffer's pair picks (data.py: 1, 2; step.py: 12)
 PROBE_RETRY_INTERVALS = 10  # not given: an empty probe set is chosen again this often
+PROBE_GRACE_S = 10.0  # not given: wall-clock wait beyond probe span before choosing anyway
 NAN = float("nan")
 
 
@@ -84,6 +85,7 @@ class Adapter:
         self.best_probe: ProbeScore | None = None
         self.schedule = GapSchedule(cfg.schedule)
         self._probe_misses = 0
+        self._first_scan_t: float | None = None  # monotonic time of the first buffered scan
         self.ts, self.accepted, self.resumed_from, self.start_weights = self._start()
 
     # ------------------------------------------------------------------ start / resume
@@ -163,6 +165,8 @@ class Adapter:
         pts = crop_scan(points, self.cfg.data.min_range, self.cfg.data.max_range)
         if len(pts):
             self.buffer.add(stamp_ns, pts, thinned=self.cfg.adapt.store_voxel_size <= 0)
+            if self._first_scan_t is None:
+                self._first_scan_t = time.monotonic()
         return len(pts)
 
     def _points(self, scan: BufferedScan) -> np.ndarray:
@@ -190,8 +194,13 @@ class Adapter:
             return False
         if self.probe is not None or not self.cfg.probe.pairs:
             return True
+        need = self.probe_span_s()
         full = len(self.buffer) >= self.buffer.max_scans  # a short segment is all there is
-        return full or self.buffer.span_s() >= self.probe_span_s() - 1e-3
+        # a stream that stopped short of the span (a short bag, a benchmark's few scans):
+        # after the span's wall time plus PROBE_GRACE_S, the probe takes what there is
+        waited = (self._first_scan_t is not None
+                  and time.monotonic() - self._first_scan_t >= need + PROBE_GRACE_S)
+        return full or waited or self.buffer.span_s() >= need - 1e-3
 
     # ------------------------------------------------------------------ probe
     def choose_probe(self) -> list[ProbePair]:
