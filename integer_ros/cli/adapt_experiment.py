@@ -1,4 +1,4 @@
-"""``integer-ros adapt-experiment``: the command line of integer_ros/ros/tools/adapt_experiment.py."""
+"""``integer-ros adapt-experiment``: the command line of ros/tools/adapt_experiment.py."""
 
 from __future__ import annotations
 

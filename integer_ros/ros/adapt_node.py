@@ -51,7 +51,8 @@ class AdaptNode(LoopNode, Node):
         super().__init__(NODE_NAME, **kwargs)
         # ConfigError: main() prints it and exits 2; nothing here is writable at run time
         self.cfg: AdaptNodeConfig = declare_config(self, AdaptNodeConfig, writable=())
-        from integer_ros.train.adapt import Adapter, apply_torch_settings  # torch: after the parameters
+        # torch: after the parameters
+        from integer_ros.train.adapt import Adapter, apply_torch_settings
         from integer_ros.config import resolve_device
 
         device = resolve_device(self.cfg.model.device)

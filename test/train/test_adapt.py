@@ -336,3 +336,24 @@ def test_adapter_refuses_missing_start_weights(tmp_path, one_thread):
             _adapter(tmp_path, ["model.checkpoint=default"])
     a = _adapter(tmp_path, ["model.checkpoint=none"])  # a seeded random start
     assert a.start_weights == "none" and a.accepted.is_file()
+
+
+def test_the_probe_waits_for_its_span_or_for_a_stream_that_stopped_short(tmp_path, scans):
+    """Training starts once a segment spans the probe's widest gap; a stream that stops
+    short of it (a short bag) starts after the span's wall time plus a grace period."""
+    import time
+
+    from integer_ros.train.adapt.adapter import PROBE_GRACE_S
+
+    _start_weights(tmp_path)
+    a = _adapter(tmp_path, ["probe.pairs=2", "schedule.gap_max_s=2.0"])
+    for stamp, pts in scans:  # 6 scans, 0.5 s
+        a.add_scan(stamp, pts)
+    assert a.probe_span_s() == 2.0 and a.buffer.span_s() < 2.0 and not a.ready()
+    a._first_scan_t = time.monotonic() - 2.0 - PROBE_GRACE_S  # as if the stream stopped then
+    assert a.ready()
+    b = _adapter(tmp_path, ["probe.pairs=2", "probe.min_span_s=0.4",
+                            f"adapt.out_dir={tmp_path / 'b'}"])
+    for stamp, pts in scans:
+        b.add_scan(stamp, pts)
+    assert b.ready()  # 0.5 s buffered >= probe.min_span_s

@@ -118,7 +118,8 @@ class ScanBuffer:
 
     def span_s(self) -> float:
         """The longest time a buffered segment spans (s; 0: no pair possible)."""
-        return max((_seconds(seg[0], seg[-1]) for seg in split_segments(self.snapshot())), default=0.0)
+        segs = split_segments(self.snapshot())
+        return max((_seconds(seg[0], seg[-1]) for seg in segs), default=0.0)
 
     def pick(self, gap_s: float, batch_size: int,
              rng: np.random.Generator) -> list[ScanPick]:
