@@ -34,6 +34,7 @@ from typing import Callable
 from integer_ros.errors import ConfigError
 
 REGISTRATOR_SECTIONS = ("data.", "sc2pcr.", "matching.")  # derived keys scoring also uses
+ADAPT_STOP_S = 600.0  # the adapt node's save on SIGINT waits for its step (ros/adapt_node.py)
 
 
 @dataclass
@@ -148,7 +149,9 @@ def run_nodes(args: ExperimentOptions, out: Path) -> dict:
     finally:
         play.send_signal(signal.SIGINT)
         play.wait(30)
-        codes = {"adapt": adapt.stop(120.0)}
+        # the node closes its open interval on SIGINT: guard, probe score (minutes on a
+        # busy CPU), maybe a checkpoint; killed earlier, that interval is lost
+        codes = {"adapt": adapt.stop(ADAPT_STOP_S)}
         if register is not None:
             codes["register"] = register.stop()
     run = {"t0": t0, "wall_s": time.time() - t0, "exit_codes": codes,
