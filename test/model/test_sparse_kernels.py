@@ -179,3 +179,12 @@ def test_backend_choice(monkeypatch):
     assert KernelCache().maps == "numba"
     with pytest.raises(ValueError, match="maps backend"):
         KernelCache(maps="fast")
+
+
+def test_warm_up_runs_every_kernel():
+    from integer_ros.registration.sc2pcr import bits
+
+    kernels.warm_up()
+    bits.warm_up()
+    assert kernels._cube_pairs.signatures and kernels._csr.signatures
+    assert bits._second_order.signatures and bits._pack_columns.signatures

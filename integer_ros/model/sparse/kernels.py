@@ -347,3 +347,27 @@ def csr_structure(rows: np.ndarray, lengths: np.ndarray, num_rows: int
     if not ok:
         raise ValueError("a row receives two pairs of one tap: not a kernel map")
     return crow, cols
+
+
+def warm_up() -> None:
+    """Compile (or load from the disk cache) every kernel on a tiny input.
+
+    The first call of a numba function compiles it: seconds the first time on a
+    machine, well under one once cached.  A long-running caller (the register node)
+    calls this at start so that its first scan does not pay it.
+    """
+    if VERSION is None:
+        return
+    q = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0], [0, 0, 1]], np.int64)
+    key = voxel_key(q)
+    first_of_each_key(key)
+    coords = np.concatenate([np.zeros((3, 1), np.int64), q[:3]], axis=1)
+    lo = coords.min(0) - np.array([0, 8, 8, 8])
+    size = coords.max(0) + np.array([0, 8, 8, 8]) - lo + 1
+    strides = np.array([size[1] * size[2] * size[3], size[2] * size[3], size[3], 1])
+    keys, _ = _level_keys(coords, lo, strides)
+    counts, ins, outs = stride1_half(np.sort(keys), int(strides[1]), int(strides[2]), 1)
+    stride1_table(np.sort(keys), int(strides[1]), int(strides[2]), 2)
+    _, dc, di, do = downsample(coords, keys, lo, strides)
+    pairs_table(dc, di, do, 2, 27, 3)
+    csr_structure(outs, counts, 3)

@@ -132,3 +132,15 @@ def threads(num: int):
         yield
     finally:
         numba.set_num_threads(saved)
+
+
+def warm_up() -> None:
+    """Compile (or load from the disk cache) the kernels on a tiny input (see
+    :func:`integer_ros.model.sparse.kernels.warm_up`)."""
+    if not AVAILABLE:
+        return
+    soft = torch.rand(70, 70)
+    col_bits = np.zeros((70, words(70)), np.uint64)
+    pack_columns_(soft, col_bits, 0)
+    with threads(1):
+        second_order(soft[:2], col_bits)
