@@ -25,7 +25,7 @@ row, and runs one of two ways:
 
 Maps depend only on coordinates, so they are built once per forward pass and kept in a
 :class:`KernelCache` shared by every tensor derived from the same input (METHOD.md,
-"Backbone").
+"Backbone"); on the CPU compiled code builds them (:mod:`~integer_ros.model.sparse.kernels`).
 """
 
 from __future__ import annotations
