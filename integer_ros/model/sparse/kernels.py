@@ -366,7 +366,7 @@ def warm_up() -> None:
     size = coords.max(0) + np.array([0, 8, 8, 8]) - lo + 1
     strides = np.array([size[1] * size[2] * size[3], size[2] * size[3], size[3], 1])
     keys, _ = _level_keys(coords, lo, strides)
-    counts, ins, outs = stride1_half(np.sort(keys), int(strides[1]), int(strides[2]), 1)
+    counts, _, outs = stride1_half(np.sort(keys), int(strides[1]), int(strides[2]), 1)
     stride1_table(np.sort(keys), int(strides[1]), int(strides[2]), 2)
     _, dc, di, do = downsample(coords, keys, lo, strides)
     pairs_table(dc, di, do, 2, 27, 3)

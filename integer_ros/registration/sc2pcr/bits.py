@@ -33,7 +33,7 @@ try:  # the estimator falls back to a GEMM without numba
     _pjit = numba.njit(cache=True, nogil=True, parallel=True)
 
     @intrinsic
-    def _popcount(typingctx, x):  # noqa: ARG001 - numba's intrinsic signature
+    def _popcount(typingctx, x):
         """``llvm.ctpop.i64``: one instruction, vectorised by LLVM in the word loop."""
         def codegen(context, builder, signature, args):
             fn = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(64)])
