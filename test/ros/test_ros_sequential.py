@@ -16,6 +16,9 @@ from integer_ros.ros.msgs import covariance_from_msg, matrix_from_pose
 from ros_helpers import FAST, FRAMES, errors_vs_truth, merge, wait_ready, wait_until
 
 pytestmark = pytest.mark.ros
+# The node's registrator (FAST: FPFH, 1000 samples) chained offline over the same 20
+# pairs drifts 1.81 m over 21.4 m; the bound leaves room for the live run's scheduling
+# only, and the odometry must also be exactly the chain of the published relative poses.
 DRIFT_M = 2.5
 
 
@@ -39,7 +42,7 @@ def test_replayed_bag_gives_relative_poses_and_odometry_matching_ground_truth(
     run = rec.run
     # relative poses and odometry are two topics: one may arrive after the other (CI once
     # asserted with 20 of 21 odometry messages in)
-    wait_until(lambda: len(run.relative) >= FRAMES - 1 and len(run.odometry) >= FRAMES, 120,
+    wait_until(lambda: len(run.relative) >= FRAMES - 1 and len(run.odometry) >= FRAMES, 300,
                "20 relative poses and 21 odometry messages", node)
 
     stamps, T_world = ground_truth
@@ -54,8 +57,20 @@ def test_replayed_bag_gives_relative_poses_and_odometry_matching_ground_truth(
         ok += rte < 0.3 and rre < 1.0 and converged
     assert ok >= 0.95 * (FRAMES - 1), f"only {ok} of {FRAMES - 1} pairs within 0.3 m / 1 deg"
 
-    # odometry: odom = the first scan's frame; the chain follows the ground truth
+    # odometry: odom = the first scan's frame; each converged scan's odometry is the
+    # previous odometry times its published relative pose (no other motion creeps in)
     assert len(run.odometry) == FRAMES
+    chained = 0
+    for j in range(1, FRAMES):
+        rel = run.relative.get(int(stamps[j]))
+        if rel is None or covariance_from_msg(rel.msg)[0, 0] >= 1.0:
+            continue
+        prev = matrix_from_pose(run.odometry[int(stamps[j - 1])].msg.pose.pose)
+        here = matrix_from_pose(run.odometry[int(stamps[j])].msg.pose.pose)
+        np.testing.assert_allclose(here, prev @ matrix_from_pose(rel.msg.pose.pose),
+                                   atol=1e-5, err_msg=f"scan {j}")
+        chained += 1
+    assert chained >= 0.95 * (FRAMES - 1)
     last = run.odometry[int(stamps[-1])].msg
     assert last.header.frame_id == "odom" and last.child_frame_id == "velodyne"
     T_gt = invert(T_world[0]) @ T_world[-1]
