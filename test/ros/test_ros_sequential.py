@@ -17,9 +17,10 @@ from ros_helpers import FAST, FRAMES, errors_vs_truth, merge, wait_ready, wait_u
 
 pytestmark = pytest.mark.ros
 # The node's registrator (FAST: FPFH, 1000 samples) chained offline over the same 20
-# pairs drifts 1.81 m over 21.4 m; the bound leaves room for the live run's scheduling
-# only, and the odometry must also be exactly the chain of the published relative poses.
-DRIFT_M = 2.5
+# pairs drifts 1.813 m over 21.4 m, and so does the live node (seeded, the same poses);
+# the bound allows 0.19 m more, and the odometry must also be exactly the chain of the
+# published relative poses.
+DRIFT_M = 2.0
 
 
 def test_replayed_bag_gives_relative_poses_and_odometry_matching_ground_truth(
