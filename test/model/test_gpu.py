@@ -36,7 +36,8 @@ def test_shipped_weights_give_the_same_features_on_cuda_and_cpu(cloud):
 
 def test_registrator_on_cuda_finds_the_cpu_pose(cloud):
     from integer_ros.config import RegistratorConfig, load_config
-    from integer_ros.geometry import make_transform, transform_errors, transform_points, yaw_rotation
+    from integer_ros.geometry import (make_transform, transform_errors, transform_points,
+                                      yaw_rotation)
     from integer_ros.registration.registrator import Registrator
 
     T = make_transform(yaw_rotation(np.radians(15.0)), [3.0, 1.0, 0.0])
