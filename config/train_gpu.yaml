@@ -38,8 +38,8 @@ pairs:
   gap_min: 1                # EYOC: 1 -> 30 frames over stage 2
   gap_max: 30
   batch_size: 4             # pairs per step on the GPU (FGCM and PBSA run per pair)
-  # Session-2 run ("fixed": every pair at the scheduled gap) collapsed once the gap passed
-  # ~15: tIR 0.83 -> 0.02.  "uniform" keeps training the short gaps the teacher labels well
+  # "fixed" (every pair at the scheduled gap) collapses once the gap passes ~15 (tIR
+  # 0.83 -> 0.02).  "uniform" keeps training the short gaps the teacher labels well
   # while the range grows to 30.
   gap_sampling: uniform
   ramp_steps: 1000          # the gap reaches 30 early, so a capped stage 2 has seen it

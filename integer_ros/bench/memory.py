@@ -11,7 +11,7 @@ DDS this process publishes ``--scans`` scans to it:
   (``adapt.min_scans`` = the scans fed, so training starts at once).
 
 Then ``VmHWM`` (peak RSS) is read from ``/proc/<pid>/status`` before the node is stopped.
-The nodes run one after the other, never side by side.  Issue 7's targets: register
+The nodes run one after the other, never side by side.  Targets: register
 1.5 GB, adapt 6 GB (decimal, 1e9 bytes).  rclpy is imported only inside this module's
 functions; without it the section reports itself skipped.
 """

@@ -4,9 +4,9 @@ Synthetic correspondences with a known pose (fixed seed): source points spread o
 KITTI-like 80 x 80 x 6 m scene, 30 % inliers (target = T source + 2 cm noise), outliers
 anywhere in the scene.  The estimator runs with the KITTI defaults of
 :class:`~integer_ros.config.SC2PCRConfig` (``max_correspondences`` 8000: no subsampling
-up to 8000).  Issue 7's targets: 2000 correspondences <= 30 ms, 8000 <= 150 ms; ``ok``
+up to 8000).  Targets: 2000 correspondences <= 30 ms, 8000 <= 150 ms; ``ok``
 says whether the pose was recovered (the evaluation's RTE < 2 m, RRE < 5 deg).
-With ``--baseline`` a ``cpu-baseline`` column runs the SC2 product the way it ran before
+With ``--baseline`` a ``cpu-baseline`` column runs the SC2 product as the float GEMM instead of
 the packed-bit kernel (:mod:`~integer_ros.bench.kernels`).
 """
 
@@ -85,7 +85,7 @@ def run(args: BenchOptions) -> dict:
 def format_lines(res: dict) -> list[str]:
     devs = res["devices"]
     lines = [f"sc2pcr: synthetic correspondences, {res['inlier_ratio']:.0%} inliers, "
-             f"seed {res['seed']}; issue targets 2000 <= 30 ms, 8000 <= 150 ms",
+             f"seed {res['seed']}; targets 2000 <= 30 ms, 8000 <= 150 ms",
              f"{'corr':>6}" + "".join(f" {d + ' med ms':>13} {d + ' p95 ms':>13} {'ok':>3}"
                                       for d in devs) + f" {'target ms':>10} {'meets':>6}"]
     for r in res["rows"]:

@@ -350,7 +350,7 @@ class Registrator:
         r = self.cfg.registration
         ratio = inliers / n_corr if n_corr else 0.0
         # many inliers on a plane or in a corridor agree with a whole family of poses:
-        # a count alone would call a wrong one converged (issue 8)
+        # a count alone would call a wrong one converged
         constrained = min(source.constraint_ratio, target.constraint_ratio
                           if target is not None else 1.0) >= r.min_constraint_ratio
         converged = inliers >= r.min_inliers and ratio >= r.min_inlier_ratio and constrained

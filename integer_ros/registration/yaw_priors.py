@@ -29,7 +29,7 @@ from integer_ros.geometry import make_transform, yaw_rotation
 # apart, so the residual turn stays within the +-30 deg the student registers reliably.
 DEFAULT_PRIORS_DEG = (60.0, 120.0, 180.0, 240.0, 300.0)
 # ... and with registration.pose_alternatives 0: chosen on validation sim06 + sim07 (354
-# pairs, session 6): mRR 74.0 -> 80.9, 23 pairs gained, none lost.
+# pairs): mRR 74.0 -> 80.9, 23 pairs gained, none lost.
 DEFAULT_ALTERNATIVES = 3
 
 

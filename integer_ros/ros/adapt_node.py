@@ -70,7 +70,7 @@ class AdaptNode(LoopNode, Node):
         # Why an intake thread: rclpy's MultiThreadedExecutor busy-waits while a callback
         # of a mutually exclusive group runs and a message of that group is ready; thinning
         # in the callback cost ~18 % of a core in that spin, next to the ~17 % of the thinning
-        # itself, on the two cores the training needs (py-spy of a VLP-16 adaptation).
+        # itself, on cores the training needs (py-spy of a VLP-16 adaptation).
         self.intake: DropOldestQueue = DropOldestQueue(max(1, n.reliable_depth))
         self._intake_thread = threading.Thread(target=self._intake_loop, name="adapt-intake",
                                                daemon=True)

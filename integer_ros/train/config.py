@@ -285,8 +285,8 @@ class MotionGateConfig:
 
     Not in the paper.  Far pairs that the teacher cannot register collapse onto a
     near-identity pose (sensor-fixed structure such as ground rings agrees with it), with as
-    many SC2-PCR inliers as true poses (measured on the session-2 run: median 72 inliers on
-    wrong poses, 109 on right ones), and training on them collapsed stage 2.  The gate
+    many SC2-PCR inliers as true poses (in a stage-2 run without the gate: median 72 inliers
+    on wrong poses, 109 on right ones), and training on them collapsed stage 2.  The gate
     registers a short probe pair (source, source + probe_gap) with the teacher, whose short
     gaps are reliable, extrapolates its translation at constant speed to the pair's gap and
     refuses the far pose (no labels, no PBSA samples) when its translation length disagrees.
@@ -330,7 +330,7 @@ class TrainConfig:
     seed: int = 0
     # torch.use_deterministic_algorithms: without it, multi-threaded CPU backward passes
     # differ in the last bits from run to run and a resumed run drifts from the original
-    # (measured: no cost on this CPU).  On CUDA, ops without a deterministic kernel warn.
+    # (no measurable cost on a 2-core CPU).  On CUDA, ops without a deterministic kernel warn.
     deterministic: bool = True
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=lambda: ModelConfig(checkpoint="none"))

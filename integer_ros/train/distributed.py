@@ -69,7 +69,7 @@ def rank() -> int:
 
 
 def local_rank() -> int:
-    """Rank on this machine (torchrun's ``LOCAL_RANK``): the CUDA device index."""
+    """Rank on this host (torchrun's ``LOCAL_RANK``): the CUDA device index."""
     return int(os.environ.get("LOCAL_RANK", 0))
 
 

@@ -3,8 +3,8 @@
 A teacher that cannot register a far pair does not fail loudly: its SC2-PCR pose falls onto
 a near-identity solution that sensor-fixed structure (ground rings, the ego vehicle's
 shadow) agrees with, with as many inliers as a true pose.  Trained on, those labels teach
-the student that identity is right and stage 2 collapses (session-2 run: tIR 0.83 -> 0.02
-while 85 % of the pairs stayed labelled).
+the student that identity is right and stage 2 collapses (without the gate: tIR 0.83 ->
+0.02 while 85 % of the pairs stay labelled).
 
 The gate asks the teacher for one more, easy estimate: the probe pair (source frame,
 source frame + ``probe_gap``).  At constant speed the far pair's translation is the

@@ -161,7 +161,7 @@ def _torch_settings(cfg: TrainConfig, device: torch.device):
     if cfg.model.num_threads > 0:
         torch.set_num_threads(cfg.model.num_threads)
     if torch.get_num_threads() > 1 and os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE":
-        # measured here: stage-2 steps 6.8 s instead of 2.6 s at 2 threads (the sparse
+        # stage-2 steps take 6.8 s instead of 2.6 s at 2 threads (the sparse
         # convs run thousands of short parallel regions; sleeping workers wake for each)
         warnings.warn("OMP_WAIT_POLICY=PASSIVE makes multi-threaded training ~2.6x slower; "
                       "unset it or use model.num_threads=1", stacklevel=2)

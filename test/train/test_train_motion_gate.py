@@ -1,6 +1,6 @@
 """The motion gate (train/motion_gate.py), uniform gap sampling and stage-2 snapshots.
 
-The gate must refuse exactly the failure that collapsed stage 2 in session 2: a far pair
+The gate must refuse exactly the failure that collapses stage 2 without it: a far pair
 whose teacher pose is near identity while the teacher's own short probe says the sensor
 moved.  An oracle teacher (test_train_smoke.Oracle) that is told the far target sits where
 the source is reproduces that failure on demand.

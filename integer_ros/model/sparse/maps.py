@@ -46,7 +46,7 @@ class Pairs(list):
     A plain list of those tuples that also builds, once, the sum a pair conv needs:
     :meth:`output_sum` is a sparse CSR matrix of ones that adds the stacked per-pair
     products of all taps into their output rows in one sparse-dense product.  At 2
-    threads on this CPU that is ~5x faster than one ``index_add_`` per tap (a serial
+    threads that is ~5x faster than one ``index_add_`` per tap (a serial
     scatter; the CSR product runs in parallel over the output rows).  Each row sums its
     taps in list order.
     """
