@@ -91,7 +91,8 @@ def oracle_training(cfg, store, seed: int, steps: int = STEPS, monkeypatch=None)
 
 
 @pytest.mark.slow
-def test_oracle_labels_lower_the_registration_loss_on_the_pair(setup, monkeypatch):
+def test_oracle_labels_lower_the_registration_loss_on_the_pair(setup, monkeypatch,
+                                                              one_torch_thread):
     """30 steps lower the pair's true-correspondence loss by >= MARGIN.
 
     Seeds 0-5 (this config, `pair_scores`): 1.814 -> 1.569, 1.653 -> 1.564,
@@ -108,7 +109,7 @@ def test_oracle_labels_lower_the_registration_loss_on_the_pair(setup, monkeypatc
     print(f"loss {loss0:.3f} -> {loss1:.3f}, pooled inlier ratio {ratio0:.3f} -> {ratio1:.3f}")
 
 
-def test_one_step_moves_the_teacher_by_the_unpatched_ema(setup):
+def test_one_step_moves_the_teacher_by_the_unpatched_ema(setup, one_torch_thread):
     """from_model: the teacher is a real copy of the student and ema_update runs as
     shipped: teacher_after = m * teacher_before + (1 - m) * student_after, buffers too."""
     from integer_ros.train.data import ScanPair
