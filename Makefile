@@ -12,7 +12,7 @@ DOMAIN := $(shell echo $$(( (RANDOM % 200) + 1 )))
 SAMPLE_BAG ?= bags/sample_hdl64
 PYTEST_ARGS ?= -m "not slow"
 
-.PHONY: venv system-deps demo test test-slow test-all colcon sample-bag kitti-bag clean
+.PHONY: venv system-deps demo lint test test-slow test-all colcon sample-bag kitti-bag clean
 
 # Debian's libusb-1.0-0: open3d cannot be imported without it. Installed here when make runs
 # as root (or with password-less sudo); otherwise one line says what to run.
@@ -40,8 +40,11 @@ venv: system-deps $(VENV)/.installed
 demo: venv
 	ROS_DOMAIN_ID=$(DOMAIN) $(BIN)/integer-ros demo --bag $(SAMPLE_BAG)
 
+lint: venv
+	$(BIN)/ruff check .
+
 # INTEGER_ROS_REQUIRE_ROS=1: a broken ROS stack fails the run instead of skipping its tests.
-test: venv
+test: venv lint
 	INTEGER_ROS_REQUIRE_ROS=1 ROS_DOMAIN_ID=$(DOMAIN) $(PY) -m pytest -q $(PYTEST_ARGS)
 
 # The slow checks (DDP kill/resume, adapt experiment and soak, shipped-weights regression).

@@ -147,5 +147,5 @@ adapt:
     node:
       qos: sensor_data
       reliable_depth: 100
-      weights_topic: /integer_ros/weights
+      weights_topic: integer_ros/weights   # relative: resolved in the node's namespace
       diagnostics_period: 1.0

@@ -11,12 +11,13 @@ FASTRTPS_DEFAULT_PROFILES_FILE=$(ros2 pkg prefix integer_ros)/share/integer_ros/
 fastdds_shm.xml before launching.
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
 
 PACKAGE = "integer_ros"
 

@@ -11,11 +11,12 @@ register node hot-swaps it.  Arguments: those of register.launch.py plus adapt_p
 import importlib.util
 from pathlib import Path
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
 
 
 def _register_launch():

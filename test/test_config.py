@@ -2,8 +2,15 @@
 
 import pytest
 
-from integer_ros.config import (RegisterNodeConfig, RegistratorConfig, flatten, from_dict,
-                                load_config, to_dict, unflatten)
+from integer_ros.config import (
+    RegisterNodeConfig,
+    RegistratorConfig,
+    flatten,
+    from_dict,
+    load_config,
+    to_dict,
+    unflatten,
+)
 from integer_ros.errors import ConfigError
 
 

@@ -77,9 +77,9 @@ def _cfg(*overrides):
 
 @pytest.fixture(scope="module")
 def registrators(tmp_path_factory):
-    from integer_ros.model.checkpoint import save_checkpoint
     from integer_ros.config import ModelConfig
     from integer_ros.model.backbone import ResUNet
+    from integer_ros.model.checkpoint import save_checkpoint
 
     torch.manual_seed(0)
     mcfg = ModelConfig(channels=(8, 8, 16, 16), tr_channels=(8, 8, 8, 16))

@@ -23,8 +23,18 @@ import time
 
 import numpy as np
 
-from integer_ros.bench.common import (bench_registrator, consecutive, devices, frame_count, load_scans, resize,
-                     resolve_source, sim_config, stats_ms, synchronize)
+from integer_ros.bench.common import (
+    bench_registrator,
+    consecutive,
+    devices,
+    frame_count,
+    load_scans,
+    resize,
+    resolve_source,
+    sim_config,
+    stats_ms,
+    synchronize,
+)
 from integer_ros.bench.options import BenchOptions
 
 METHODS = ("fpfh-ransac", "fpfh", "learned")  # rows named as evaluate --compare names them

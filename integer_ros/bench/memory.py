@@ -96,11 +96,16 @@ def _message(points, k: int):
 
 def run_register(graph, env, clouds, tmp: Path, overrides: list[str]) -> dict:
     """Peak RSS of the register node after registering ``clouds`` in lock-step."""
-    from integer_ros.config import RegisterNodeConfig, load_config
-    from integer_ros.ros.tools.harness import (ANSWER_TIMEOUT_S, READY_TIMEOUT_S, NodeProcess, Recorder,
-                               wait_until)
-    from integer_ros.ros.tools.live_eval import node_config
     from integer_ros.bench.common import repo_file
+    from integer_ros.config import RegisterNodeConfig, load_config
+    from integer_ros.ros.tools.harness import (
+        ANSWER_TIMEOUT_S,
+        READY_TIMEOUT_S,
+        NodeProcess,
+        Recorder,
+        wait_until,
+    )
+    from integer_ros.ros.tools.live_eval import node_config
 
     cfg = node_config(load_config(RegisterNodeConfig, repo_file("config", "register.yaml"),
                                   overrides, node_name="register"))
@@ -129,9 +134,9 @@ def run_register(graph, env, clouds, tmp: Path, overrides: list[str]) -> dict:
 
 def run_adapt(graph, env, clouds, tmp: Path, overrides: list[str], steps: int) -> dict:
     """Peak RSS of the adapt node after ``steps`` training steps on ``clouds``."""
-    from integer_ros.train.adapt import load_adapt_config
-    from integer_ros.ros.tools.harness import READY_TIMEOUT_S, Recorder, wait_until
     from integer_ros.bench.common import repo_file
+    from integer_ros.ros.tools.harness import READY_TIMEOUT_S, Recorder, wait_until
+    from integer_ros.train.adapt import load_adapt_config
 
     cfg = load_adapt_config(repo_file("config", "adapt.yaml"), [
         f"adapt.out_dir={tmp / 'adapt_out'}", f"adapt.min_scans={max(2, len(clouds))}",
@@ -167,8 +172,8 @@ def run(args: BenchOptions) -> dict:
         importlib.import_module("rclpy")
     except ImportError as err:
         return {"skipped": f"rclpy is not importable ({err})", "rows": []}
-    from integer_ros.ros.tools.harness import RosGraph
     from integer_ros.bench.common import load_scans, resize, save_bench_weights
+    from integer_ros.ros.tools.harness import RosGraph
 
     n, steps = max(2, args.scans or DEFAULT_SCANS), max(1, getattr(args, "adapt_steps", 1))
     scans = load_scans(args.scan_source, list(range(n)))

@@ -13,7 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from integer_ros.bench.common import bench_registrator, devices, load_scans, parse_sizes, resize, time_runs
+from integer_ros.bench.common import (
+    bench_registrator,
+    devices,
+    load_scans,
+    parse_sizes,
+    resize,
+    time_runs,
+)
 from integer_ros.bench.options import BenchOptions
 
 SIZES = (30_000, 60_000, 120_000, 250_000)
@@ -21,8 +28,8 @@ SIZES = (30_000, 60_000, 120_000, 250_000)
 
 def bench_device(device: str, sizes: list[int], repeats: int, source: str) -> dict:
     """Per size: points, voxels per scan, ``stats_ms`` of one registration."""
-    from integer_ros.registration.preprocess import prepare_points
     from integer_ros.model.sparse.tensor import voxelize_fast
+    from integer_ros.registration.preprocess import prepare_points
 
     reg, weights = bench_registrator(device)
     scans = load_scans(source, [0, 1])

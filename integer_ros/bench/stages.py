@@ -28,8 +28,16 @@ from types import SimpleNamespace
 import numpy as np
 
 from integer_ros.bench import kernels
-from integer_ros.bench.common import (bench_model, bench_registrator, consecutive, devices,
-                                      frame_count, load_scans, resize, stats_ms)
+from integer_ros.bench.common import (
+    bench_model,
+    bench_registrator,
+    consecutive,
+    devices,
+    frame_count,
+    load_scans,
+    resize,
+    stats_ms,
+)
 from integer_ros.bench.options import BenchOptions
 
 STAGES = ("decode", "preprocess", "voxelise", "kernel maps", "backbone", "matching",
@@ -53,8 +61,8 @@ def _scan_stages(model, points, reg, device, sync) -> tuple[dict, object, np.nda
     import torch
 
     from integer_ros.io.pointcloud2 import cloud_from_msg
-    from integer_ros.registration.preprocess import prepare_points
     from integer_ros.model.sparse.tensor import from_points
+    from integer_ros.registration.preprocess import prepare_points
 
     d = reg.cfg.data
     msg = _message(points)

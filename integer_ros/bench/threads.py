@@ -13,8 +13,14 @@ from __future__ import annotations
 import threading
 import time
 
-from integer_ros.bench.common import (bench_registrator, consecutive, frame_count, load_scans, resize,
-                     stats_ms)
+from integer_ros.bench.common import (
+    bench_registrator,
+    consecutive,
+    frame_count,
+    load_scans,
+    resize,
+    stats_ms,
+)
 from integer_ros.bench.options import BenchOptions
 
 CALLERS = ("main", "worker")

@@ -16,8 +16,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from integer_ros.bench.common import (bench_model, consecutive, devices, frame_count, load_scans, repo_file,
-                     resize, stats_ms)
+from integer_ros.bench.common import (
+    bench_model,
+    consecutive,
+    devices,
+    frame_count,
+    load_scans,
+    repo_file,
+    resize,
+    stats_ms,
+)
 from integer_ros.bench.options import BenchOptions
 
 PAPER_FGCM_S = 0.75  # METHOD.md: one FGCM pass on a GPU

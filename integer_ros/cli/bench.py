@@ -21,11 +21,11 @@ column where CUDA is available.  Heavy imports wait until a section runs.
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 import importlib
 import json
 import os
 import platform
+from dataclasses import replace
 from pathlib import Path
 
 MODULES = {"sim": "simulator", "stages": "stages", "sc2pcr": "sc2pcr_sweep",

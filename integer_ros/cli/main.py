@@ -12,8 +12,20 @@ import argparse
 import sys
 from typing import Sequence
 
-from integer_ros.cli import (ablate, adapt_experiment, align, bench, convert, demo, evaluate, play,
-                             ros, sim, soak, train)
+from integer_ros.cli import (
+    ablate,
+    adapt_experiment,
+    align,
+    bench,
+    convert,
+    demo,
+    evaluate,
+    play,
+    ros,
+    sim,
+    soak,
+    train,
+)
 from integer_ros.errors import IntegerRosError
 
 VERB_MODULES = (demo, align, convert, evaluate, sim, ros, play, adapt_experiment, soak, train,

@@ -17,9 +17,17 @@ import numpy as np
 
 from integer_ros.config import RegistratorConfig, to_dict
 from integer_ros.errors import BagError, ConfigError
-from integer_ros.evaluation.metrics import (DEFAULT_EDGES, PairOutcome, TestPair, make_pairs,
-                                            plot_evaluation, score_pair, summarize,
-                                            write_outcomes_csv, write_summary_json)
+from integer_ros.evaluation.metrics import (
+    DEFAULT_EDGES,
+    PairOutcome,
+    TestPair,
+    make_pairs,
+    plot_evaluation,
+    score_pair,
+    summarize,
+    write_outcomes_csv,
+    write_summary_json,
+)
 
 ROW_NAMES = {"learned": "learned+sc2pcr", "fpfh": "fpfh+sc2pcr", "fpfh-ransac": "fpfh+ransac",
              "auto": "auto (learned, fpfh when weak)"}

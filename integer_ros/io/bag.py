@@ -24,12 +24,12 @@ from typing import Any, Iterator, NamedTuple
 
 import numpy as np
 
-from integer_ros.io.cloud import Cloud
 from integer_ros.errors import BagError, CloudFormatError
 from integer_ros.geometry import make_transform, matrix_from_quaternion, quaternion_from_matrix
+from integer_ros.io.cloud import Cloud
 from integer_ros.io.kitti import KittiSequence, open_sequence
-from integer_ros.io.pointcloud2 import cloud_from_msg, encode_fields
 from integer_ros.io.mcap_check import seal_crcs, validate_mcap
+from integer_ros.io.pointcloud2 import cloud_from_msg, encode_fields
 from integer_ros.registration.preprocess import voxel_downsample
 
 DEFAULT_START_NS = 1_600_000_000_000_000_000  # fixed epoch added to times.txt (2020-09-13)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from integer_ros.io.cloud import Cloud
 from integer_ros.errors import CloudFormatError
+from integer_ros.io.cloud import Cloud
 
 EXTENSIONS = (".bin", ".npy", ".pcd", ".ply")
 _KITTI_RECORD = 16  # float32 x, y, z, reflectance

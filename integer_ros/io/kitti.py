@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from integer_ros.errors import DatasetError
 from integer_ros.io.cloud import Cloud
 from integer_ros.io.cloud_files import read_bin
-from integer_ros.errors import DatasetError
 
 TR_KEYS = ("Tr", "Tr_velo_to_cam", "Tr_velo_cam")  # odometry, raw and tracking spellings
 _ORTHO_TOL = 1e-4  # KITTI stores 12 digits; a real rotation is orthonormal far below this

@@ -26,8 +26,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from integer_ros.io.cloud import Cloud
 from integer_ros.errors import CloudFormatError
+from integer_ros.io.cloud import Cloud
 
 # sensor_msgs/PointField datatypes (defined here so the core needs no ROS import).
 INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)

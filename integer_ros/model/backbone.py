@@ -23,8 +23,16 @@ import torch.nn.functional as F
 from torch import nn
 
 from integer_ros.config import ModelConfig
-from integer_ros.model.sparse.conv import (SparseBatchNorm, SparseConv3d, SparseConvTranspose3d, SparseTensor,
-                     VoxelBatch, cat_features, from_points, relu)
+from integer_ros.model.sparse.conv import (
+    SparseBatchNorm,
+    SparseConv3d,
+    SparseConvTranspose3d,
+    SparseTensor,
+    VoxelBatch,
+    cat_features,
+    from_points,
+    relu,
+)
 
 
 def _relu_own(x: SparseTensor) -> SparseTensor:

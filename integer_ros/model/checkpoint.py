@@ -193,7 +193,9 @@ def model_from_checkpoint(path: str | Path, device: torch.device | str = "cpu"
         CheckpointError: unreadable checkpoint, invalid model config, weights that do not
             fit.
     """
-    from integer_ros.model.backbone import ResUNet  # here: checkpoint inspection needs no model code
+    from integer_ros.model.backbone import (
+        ResUNet,  # here: checkpoint inspection needs no model code
+    )
 
     state = load_checkpoint(path, device)
     try:

@@ -26,15 +26,15 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from integer_ros.train.adapt import AdaptNodeConfig
 from integer_ros.errors import CloudFormatError
-from integer_ros.ros.msgs import cloud_from_msg, diagnostic_array, diagnostic_status, stamp_to_ns
-from integer_ros.ros.spin import LoopNode, run_node
 from integer_ros.ros.heap import trim_heap
-from integer_ros.ros.stats import period_alarms
-from integer_ros.ros.params import declare_config
+from integer_ros.ros.msgs import cloud_from_msg, diagnostic_array, diagnostic_status, stamp_to_ns
 from integer_ros.ros.pairing import DropOldestQueue
+from integer_ros.ros.params import declare_config
 from integer_ros.ros.register_node import WEIGHTS_QOS, input_qos
+from integer_ros.ros.spin import LoopNode, run_node
+from integer_ros.ros.stats import period_alarms
+from integer_ros.train.adapt import AdaptNodeConfig
 
 NODE_NAME = "adapt"
 LOG_THROTTLE_S = 5.0
@@ -52,8 +52,8 @@ class AdaptNode(LoopNode, Node):
         # ConfigError: main() prints it and exits 2; nothing here is writable at run time
         self.cfg: AdaptNodeConfig = declare_config(self, AdaptNodeConfig, writable=())
         # torch: after the parameters
-        from integer_ros.train.adapt import Adapter, apply_torch_settings
         from integer_ros.config import resolve_device
+        from integer_ros.train.adapt import Adapter, apply_torch_settings
 
         device = resolve_device(self.cfg.model.device)
         apply_torch_settings(self.cfg, device)

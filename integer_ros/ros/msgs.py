@@ -15,8 +15,8 @@ from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped, Tran
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2, PointField
 
-from integer_ros.io.cloud import Cloud
 from integer_ros.geometry import make_transform, matrix_from_quaternion, quaternion_from_matrix
+from integer_ros.io.cloud import Cloud
 from integer_ros.io.pointcloud2 import cloud_from_msg, encode_fields
 
 NS = 1_000_000_000

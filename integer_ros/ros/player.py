@@ -127,8 +127,13 @@ def message_class(msgtype: str) -> Any:
 
 def qos_profile(choice: str, recorded: list) -> Any:
     """The publisher QoS: reliable (depth 100), sensor_data, or the recorded offer."""
-    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                           qos_profile_sensor_data)
+    from rclpy.qos import (
+        DurabilityPolicy,
+        HistoryPolicy,
+        QoSProfile,
+        ReliabilityPolicy,
+        qos_profile_sensor_data,
+    )
 
     reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RELIABLE_DEPTH,
                           reliability=ReliabilityPolicy.RELIABLE,

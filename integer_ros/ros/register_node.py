@@ -27,23 +27,42 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from integer_ros.geometry import invert
-from integer_ros.io.cloud import Cloud
 from integer_ros.config import RegisterNodeSection
 from integer_ros.errors import CloudFormatError, ConfigError
-from integer_ros.registration.odometry import KeyframePolicy, OdometryTracker, TrackStep, covariance_from_inliers
+from integer_ros.geometry import invert
+from integer_ros.io.cloud import Cloud
+from integer_ros.registration.odometry import (
+    KeyframePolicy,
+    OdometryTracker,
+    TrackStep,
+    covariance_from_inliers,
+)
 from integer_ros.ros import input_qos as qos_rules
 from integer_ros.ros.frames import BaseFrame, transform_from_xyz_rpy
-from integer_ros.ros.msgs import (cloud_from_msg, diagnostic_array, diagnostic_status, ns_to_stamp,
-                   odometry_msg, points_msg, pose_stamped_msg, relative_pose_msg, stamp_to_ns,
-                   tf_message_type, transform_stamped_msg)
-from integer_ros.ros.pairing import DropOldestQueue, StampPairer
-from integer_ros.ros.spin import LoopNode, run_node
-from integer_ros.ros.params import (current_value, declare_config, qos_overrides_of,
-                                    refuse_unused_qos_overrides)
-from integer_ros.ros.visual import LocalMap, registered_cloud
 from integer_ros.ros.heap import trim_heap
+from integer_ros.ros.msgs import (
+    cloud_from_msg,
+    diagnostic_array,
+    diagnostic_status,
+    ns_to_stamp,
+    odometry_msg,
+    points_msg,
+    pose_stamped_msg,
+    relative_pose_msg,
+    stamp_to_ns,
+    tf_message_type,
+    transform_stamped_msg,
+)
+from integer_ros.ros.pairing import DropOldestQueue, StampPairer
+from integer_ros.ros.params import (
+    current_value,
+    declare_config,
+    qos_overrides_of,
+    refuse_unused_qos_overrides,
+)
+from integer_ros.ros.spin import LoopNode, run_node
 from integer_ros.ros.stats import RollingStats, period_alarms
+from integer_ros.ros.visual import LocalMap, registered_cloud
 
 NODE_NAME = "register"
 MIN_SAMPLES = 3  # fewer sampled keypoints than this cannot be registered
@@ -98,7 +117,9 @@ class RegisterNode(LoopNode, Node):
         main thread, where torch's kernels run at full speed: ros/spin.py)."""
         super().__init__(NODE_NAME, **kwargs)
         self.cfg = declare_config(self)  # ConfigError: main() prints it and exits 2
-        from integer_ros.registration.registrator import Registrator  # torch/open3d: after the parameters passed
+        from integer_ros.registration.registrator import (
+            Registrator,  # torch/open3d: after the parameters passed
+        )
 
         n = self.cfg.node
         self._tf_type = self._tf_message_type(n.publish_tf)  # ConfigError before torch

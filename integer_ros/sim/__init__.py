@@ -17,8 +17,14 @@ from __future__ import annotations
 
 from importlib import import_module
 
-from integer_ros.sim.config import (SceneConfig, SensorConfig, SimConfig, SplitConfig, TrajectoryConfig,
-                     load_sim_config)
+from integer_ros.sim.config import (
+    SceneConfig,
+    SensorConfig,
+    SimConfig,
+    SplitConfig,
+    TrajectoryConfig,
+    load_sim_config,
+)
 
 _LAZY = {
     "simulate_sequence": "sequence", "iter_scans": "sequence", "make_split": "split",

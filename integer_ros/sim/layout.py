@@ -14,8 +14,17 @@ from integer_ros.sim.centerline import Centerline
 from integer_ros.sim.config import SceneConfig
 from integer_ros.sim.ground import GroundModel
 from integer_ros.sim.meshes import MeshBuilder
-from integer_ros.sim.objects import (CAR_SIZES, Site, building, bush, car, clutter_object, fence,
-                                     pole, tree)
+from integer_ros.sim.objects import (
+    CAR_SIZES,
+    Site,
+    building,
+    bush,
+    car,
+    clutter_object,
+    fence,
+    pole,
+    tree,
+)
 
 
 class Layout:

@@ -13,7 +13,13 @@ import numpy as np
 from integer_ros.config import to_dict
 from integer_ros.errors import SimulationError
 from integer_ros.sim.config import SimConfig
-from integer_ros.sim.kitti_format import KITTI_TR_00, write_calib, write_poses, write_scan, write_times
+from integer_ros.sim.kitti_format import (
+    KITTI_TR_00,
+    write_calib,
+    write_poses,
+    write_scan,
+    write_times,
+)
 from integer_ros.sim.lidar import simulate_scan
 from integer_ros.sim.moving import actor_scene, make_actors
 from integer_ros.sim.scene import build_scene

@@ -36,8 +36,16 @@ from integer_ros.train.config import TrainConfig
 from integer_ros.train.data import ScanPair
 from integer_ros.train.fgc import FGCResult, dense_labels, mine, residuals, sparse_labels
 from integer_ros.train.losses import anchor_corr_loss, hardest_contrastive
-from integer_ros.train.optim import (NAN, Optimised, StepStats, build_model, choice, ema_update, prepare,
-                    sample)
+from integer_ros.train.optim import (
+    NAN,
+    Optimised,
+    StepStats,
+    build_model,
+    choice,
+    ema_update,
+    prepare,
+    sample,
+)
 from integer_ros.train.pbsa import PassInput, adapt_teacher
 
 TS_STREAM = 12  # rng stream of stage-2 steps (data.py draws pairs from stream 2)
@@ -299,8 +307,8 @@ class TeacherStudentStep(Optimised):
     def save(self, path, extra: dict | None = None, global_step: int | None = None):
         """Atomic checkpoint: the student's weights (what the Registrator loads) plus the
         teacher, optimizer and step in ``extra`` (what :meth:`resume` restores)."""
-        from integer_ros.model.checkpoint import save_checkpoint
         from integer_ros.config import to_dict
+        from integer_ros.model.checkpoint import save_checkpoint
 
         info = {"stage": "ts", "stage_step": self.step_count, "seed": self.cfg.seed,
                 "teacher": self.teacher.state_dict(), "torch_rng": torch.get_rng_state(),

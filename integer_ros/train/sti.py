@@ -12,9 +12,8 @@ torchrun the lines marked ``DDP`` keep every rank's model identical (docs/DISTRI
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import torch

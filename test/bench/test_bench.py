@@ -7,10 +7,10 @@ points, one repeat), so these tests check the plumbing and the report, not the s
 import json
 
 import pytest
+from ros_support import import_ros
 
 from integer_ros.bench.common import RANDOM_WEIGHTS
 from integer_ros.cli.main import main
-from ros_support import import_ros
 
 QUICK = ["--repeats", "1", "--scan-source", "sim", "--points", "3000"]
 

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synthetic_street import street_scene
 
 from integer_ros.cli.main import main
 from integer_ros.geometry import make_transform, transform_errors, transform_points, yaw_rotation
-from synthetic_street import street_scene
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ["--set", "matching.num_samples=800", "--set", "model.num_threads=1"]

@@ -46,9 +46,9 @@ def test_unknown_compare_method_is_a_user_error(small_bag, tmp_path, capsys):
 def _tiny_checkpoint(path, seed):
     import torch
 
-    from integer_ros.model.checkpoint import save_checkpoint
     from integer_ros.config import ModelConfig
     from integer_ros.model.backbone import ResUNet
+    from integer_ros.model.checkpoint import save_checkpoint
 
     cfg = ModelConfig(channels=(8, 8, 16, 16), tr_channels=(8, 8, 8, 16), out_channels=8,
                       num_threads=1)

@@ -3,8 +3,13 @@
 import numpy as np
 import pytest
 
-from integer_ros.evaluation.metrics import (format_table, make_pairs, parse_edges, score_pair,
-                                    summarize)
+from integer_ros.evaluation.metrics import (
+    format_table,
+    make_pairs,
+    parse_edges,
+    score_pair,
+    summarize,
+)
 from integer_ros.geometry import invert, make_transform, yaw_rotation
 
 

@@ -1,11 +1,11 @@
 """Scoring without ground truth: the chained ICP reference and the agreement measure."""
 
 import numpy as np
+from synthetic_street import street_scene as _scene
+from synthetic_street import true_poses
 
-from integer_ros.geometry import invert, transform_errors, transform_points
 from integer_ros.evaluation.icp_agreement import agreement, format_agreement, icp_chain
-
-from synthetic_street import street_scene as _scene, true_poses
+from integer_ros.geometry import invert, transform_errors, transform_points
 
 
 def _scans(n: int):

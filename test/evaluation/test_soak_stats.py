@@ -7,8 +7,17 @@ import numpy as np
 import pytest
 
 from integer_ros.errors import IntegerRosError
-from integer_ros.evaluation.soak_stats import (Limits, Sample, bounce, format_samples, format_verdict,
-                                    judge, problems, read_sample, windows)
+from integer_ros.evaluation.soak_stats import (
+    Limits,
+    Sample,
+    bounce,
+    format_samples,
+    format_verdict,
+    judge,
+    problems,
+    read_sample,
+    windows,
+)
 
 MIB = 1024  # KiB
 

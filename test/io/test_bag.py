@@ -5,10 +5,10 @@ import shutil
 
 import numpy as np
 import pytest
-
-from integer_ros.io import bag
-from integer_ros.errors import BagError, DatasetError
 from test_reliability_files import assert_error_or_exact_prefix
+
+from integer_ros.errors import BagError, DatasetError
+from integer_ros.io import bag
 
 START = 1_650_000_000 * 10**9
 

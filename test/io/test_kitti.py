@@ -5,10 +5,9 @@ import shutil
 import numpy as np
 import pytest
 
+from integer_ros.errors import CloudFormatError, DatasetError
 from integer_ros.io import kitti
 from integer_ros.io.cloud_files import read_cloud
-from integer_ros.errors import CloudFormatError, DatasetError
-
 
 # --------------------------------------------------------------------------- sequence
 

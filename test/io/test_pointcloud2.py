@@ -6,12 +6,21 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
-from integer_ros.io.cloud import Cloud
-from integer_ros.errors import CloudFormatError
-from integer_ros.io.pointcloud2 import (FLOAT32, FLOAT64, INT16, INT32, UINT8, UINT16, UINT32,
-                                     cloud_from_msg, encode_fields)
 from ros_support import import_ros
+
+from integer_ros.errors import CloudFormatError
+from integer_ros.io.cloud import Cloud
+from integer_ros.io.pointcloud2 import (
+    FLOAT32,
+    FLOAT64,
+    INT16,
+    INT32,
+    UINT8,
+    UINT16,
+    UINT32,
+    cloud_from_msg,
+    encode_fields,
+)
 
 DATATYPE = {"i1": 1, "u1": UINT8, "i2": INT16, "u2": UINT16, "i4": INT32, "u4": UINT32,
             "f4": FLOAT32, "f8": FLOAT64}

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from integer_ros.io import bag
 from integer_ros.errors import BagError
+from integer_ros.io import bag
 
 MAGIC = b"\x89MCAP0\r\n"
 

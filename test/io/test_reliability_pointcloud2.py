@@ -6,8 +6,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from integer_ros.io.cloud import Cloud
 from integer_ros.errors import CloudFormatError
+from integer_ros.io.cloud import Cloud
 from integer_ros.io.pc2_fuzz import GENERATORS, corpus, layout
 from integer_ros.io.pointcloud2 import cloud_from_msg
 from integer_ros.registration.preprocess import prepare_points

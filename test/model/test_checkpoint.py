@@ -9,13 +9,19 @@ import numpy as np
 import pytest
 import torch
 
-from integer_ros.model import checkpoint as ckpt
-from integer_ros.model.checkpoint import (checkpoint_id, default_checkpoint_path, load_checkpoint,
-                                    load_weights, model_from_checkpoint, resolve_checkpoint,
-                                    save_checkpoint)
 from integer_ros.config import ModelConfig
 from integer_ros.errors import CheckpointError
+from integer_ros.model import checkpoint as ckpt
 from integer_ros.model.backbone import ResUNet
+from integer_ros.model.checkpoint import (
+    checkpoint_id,
+    default_checkpoint_path,
+    load_checkpoint,
+    load_weights,
+    model_from_checkpoint,
+    resolve_checkpoint,
+    save_checkpoint,
+)
 
 TINY = ModelConfig(channels=(4, 4, 8, 8), tr_channels=(4, 4, 4, 8), out_channels=8,
                    conv1_kernel_size=3)

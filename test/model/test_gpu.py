@@ -6,7 +6,6 @@ Run where a GPU is: ``pytest -m gpu``.  On CPU-only machines every test here ski
 import numpy as np
 import pytest
 import torch
-
 from synthetic_street import street_scene
 
 pytestmark = [pytest.mark.gpu,
@@ -36,8 +35,12 @@ def test_shipped_weights_give_the_same_features_on_cuda_and_cpu(cloud):
 
 def test_registrator_on_cuda_finds_the_cpu_pose(cloud):
     from integer_ros.config import RegistratorConfig, load_config
-    from integer_ros.geometry import (make_transform, transform_errors, transform_points,
-                                      yaw_rotation)
+    from integer_ros.geometry import (
+        make_transform,
+        transform_errors,
+        transform_points,
+        yaw_rotation,
+    )
     from integer_ros.registration.registrator import Registrator
 
     T = make_transform(yaw_rotation(np.radians(15.0)), [3.0, 1.0, 0.0])
@@ -53,10 +56,11 @@ def test_registrator_on_cuda_finds_the_cpu_pose(cloud):
 
 
 def test_one_training_step_on_cuda_and_its_checkpoint_loads_on_cpu(tmp_path):
+    from test_train_smoke import smoke_config, write_sequence
+
     from integer_ros.model.checkpoint import load_checkpoint, model_from_checkpoint
     from integer_ros.train.data import ScanPair, open_stores
     from integer_ros.train.step import TeacherStudentStep, build_model
-    from test_train_smoke import smoke_config, write_sequence
 
     seq = write_sequence(tmp_path / "00")
     cfg = smoke_config(tmp_path, [seq], ["model.device=cuda"])

@@ -12,8 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from integer_ros.train.adapt import CheckpointRotation
 from integer_ros.model.checkpoint import load_checkpoint
+from integer_ros.train.adapt import CheckpointRotation
 
 KILLS = 8  # at least this many kills
 MID_WRITE = 2  # ... of which this many mid-write

@@ -6,11 +6,21 @@ import torch
 import torch.nn.functional as F
 
 from integer_ros.errors import CloudFormatError
+from integer_ros.model.sparse.conv import (
+    CoordIndex,
+    KernelCache,
+    SparseBatchNorm,
+    SparseConv3d,
+    SparseConvTranspose3d,
+    SparseTensor,
+    cat_features,
+    from_points,
+    kernel_offsets,
+    neighbour_table,
+    relu,
+    voxelize_fast,
+)
 from integer_ros.registration.preprocess import voxelize
-from integer_ros.model.sparse.conv import (CoordIndex, KernelCache, SparseBatchNorm, SparseConv3d,
-                                SparseConvTranspose3d, SparseTensor, cat_features,
-                                from_points, kernel_offsets, neighbour_table, relu,
-                                voxelize_fast)
 
 SIDE = 8  # dense grid edge
 C_IN, C_OUT = 8, 4  # C_IN >= 8: the pairs path is taken when asked for
@@ -252,8 +262,12 @@ def assert_same_pairs(got, want):
 @pytest.mark.parametrize("shuffle", [False, True])
 def test_pairs_are_the_per_tap_lookup_in_order(shuffle):
     """Same pairs in the same order as one dense lookup per tap: the convs sum as before."""
-    from integer_ros.model.sparse.maps import (downsample_map, downsample_pairs, stride1_pairs,
-                                         upsample_pairs)
+    from integer_ros.model.sparse.maps import (
+        downsample_map,
+        downsample_pairs,
+        stride1_pairs,
+        upsample_pairs,
+    )
 
     coords = random_coords(8, -5, side=10, batch=2, occupancy=0.35)
     if shuffle:

@@ -11,9 +11,15 @@ import torch
 from integer_ros.config import ModelConfig
 from integer_ros.model import backbone
 from integer_ros.model.sparse import kernels, maps
+from integer_ros.model.sparse.conv import (
+    KernelCache,
+    SparseConv3d,
+    SparseConvTranspose3d,
+    SparseTensor,
+    from_points,
+    voxelize_fast,
+)
 from integer_ros.registration.preprocess import voxel_key
-from integer_ros.model.sparse.conv import (KernelCache, SparseConv3d, SparseConvTranspose3d,
-                                           SparseTensor, from_points, voxelize_fast)
 
 pytestmark = [pytest.mark.usefixtures("one_torch_thread"),
               pytest.mark.skipif(kernels.VERSION is None, reason="numba is not installed")]

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from integer_ros.config import FPFHConfig, RansacConfig, SC2PCRConfig
-from integer_ros.registration.fpfh import compute_fpfh, fpfh_ransac
 from integer_ros.geometry import make_transform, transform_errors, transform_points, yaw_rotation
+from integer_ros.registration.fpfh import compute_fpfh, fpfh_ransac
 from integer_ros.registration.matching import match_features_np, sample_indices
 from integer_ros.registration.preprocess import crop_range
 from integer_ros.registration.sc2pcr.estimator import sc2pcr

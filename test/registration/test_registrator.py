@@ -51,9 +51,9 @@ def test_too_few_points_is_a_failed_result_not_an_exception():
 
 @pytest.fixture
 def random_checkpoint(tmp_path):
-    from integer_ros.model.checkpoint import save_checkpoint
     from integer_ros.config import ModelConfig
     from integer_ros.model.backbone import ResUNet
+    from integer_ros.model.checkpoint import save_checkpoint
 
     torch.manual_seed(0)
     mcfg = ModelConfig(channels=(8, 8, 16, 16), tr_channels=(8, 8, 8, 16))
@@ -86,8 +86,8 @@ def plain_overlap(reg, src, tgt, res):
 
 
 def test_overlap_tells_the_right_pose_from_a_turned_one(sim_pair):
-    from integer_ros.registration.overlap import above_ground, overlap
     from integer_ros.geometry import yaw_rotation
+    from integer_ros.registration.overlap import above_ground, overlap
 
     src, tgt, T_gt = sim_pair
     wrong = T_gt.copy()

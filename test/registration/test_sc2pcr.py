@@ -5,12 +5,26 @@ import pytest
 import torch
 
 from integer_ros.config import SC2PCRConfig
-from integer_ros.geometry import (make_transform, rotation_about_axis, transform_errors,
-                                  transform_points, yaw_rotation)
-from integer_ros.registration.sc2pcr.estimator import (compatibility, count_inliers, estimate_pose,
-                                hard_compatibility_, leading_eigenvector, refine_pose,
-                                residuals, sc2pcr, second_order_compatibility, select_seeds,
-                                weighted_kabsch)
+from integer_ros.geometry import (
+    make_transform,
+    rotation_about_axis,
+    transform_errors,
+    transform_points,
+    yaw_rotation,
+)
+from integer_ros.registration.sc2pcr.estimator import (
+    compatibility,
+    count_inliers,
+    estimate_pose,
+    hard_compatibility_,
+    leading_eigenvector,
+    refine_pose,
+    residuals,
+    sc2pcr,
+    second_order_compatibility,
+    select_seeds,
+    weighted_kabsch,
+)
 
 
 def random_transform(rng):

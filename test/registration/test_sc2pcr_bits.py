@@ -7,8 +7,11 @@ import torch
 
 from integer_ros.config import SC2PCRConfig
 from integer_ros.registration.sc2pcr import bits
-from integer_ros.registration.sc2pcr.compatibility import (compatibility, hard_compatibility_,
-                                                           second_order_compatibility)
+from integer_ros.registration.sc2pcr.compatibility import (
+    compatibility,
+    hard_compatibility_,
+    second_order_compatibility,
+)
 from integer_ros.registration.sc2pcr.estimator import SC2_KERNEL_ENV, sc2_kernel, sc2pcr
 
 pytestmark = [pytest.mark.usefixtures("one_torch_thread"),

@@ -4,9 +4,8 @@ the shipped student is in test_registrator.py)."""
 import numpy as np
 import pytest
 
-from integer_ros.geometry import transform_errors
+from integer_ros.geometry import transform_errors, yaw_rotation
 from integer_ros.registration.registrator import RegistrationResult
-from integer_ros.geometry import yaw_rotation
 from integer_ros.registration.yaw_priors import search_yaw_priors
 
 

@@ -12,7 +12,6 @@ import random
 from pathlib import Path
 
 import pytest
-
 from ros_support import import_ros
 
 import_ros("rclpy")  # a skip only where INTEGER_ROS_REQUIRE_ROS is unset
@@ -20,8 +19,9 @@ import_ros("rclpy")  # a skip only where INTEGER_ROS_REQUIRE_ROS is unset
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # never leave loopback
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 200)))
 
-from integer_ros.ros.tools.harness import NodeProcess, RosGraph, ros_environment  # noqa: E402
 from ros_helpers import FRAMES  # noqa: E402
+
+from integer_ros.ros.tools.harness import NodeProcess, RosGraph, ros_environment  # noqa: E402
 
 
 @pytest.fixture(scope="session")

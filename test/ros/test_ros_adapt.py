@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 import yaml
-
-from integer_ros.train.adapt import CheckpointRotation
-from integer_ros.ros.tools.harness import NodeProcess, Recorder
-from integer_ros.ros.msgs import cloud_to_msg
 from ros_helpers import FAST, call_service, merge, read_clouds, reliable, wait_until
+
+from integer_ros.ros.msgs import cloud_to_msg
+from integer_ros.ros.tools.harness import NodeProcess, Recorder
+from integer_ros.train.adapt import CheckpointRotation
 
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[2]
@@ -71,9 +71,9 @@ def start_weights(tmp_path_factory) -> Path:
     """A tiny network's weights, what the shipped ones are to the real node."""
     import torch
 
-    from integer_ros.train.adapt import load_adapt_config
-    from integer_ros.model.checkpoint import save_checkpoint
     from integer_ros.config import flatten
+    from integer_ros.model.checkpoint import save_checkpoint
+    from integer_ros.train.adapt import load_adapt_config
     from integer_ros.train.step import build_model
 
     cfg = load_adapt_config(None, [f"{k}={v}" for k, v in flatten(TINY).items()])

@@ -7,11 +7,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_helpers import (
+    FAST,
+    call_service,
+    merge,
+    read_clouds,
+    reliable,
+    set_remote_parameter,
+    wait_ready,
+    wait_until,
+)
 
-from integer_ros.ros.tools.harness import Recorder
 from integer_ros.ros.msgs import cloud_to_msg, matrix_from_pose
-from ros_helpers import (FAST, call_service, merge, read_clouds, reliable,
-                         set_remote_parameter, wait_ready, wait_until)
+from integer_ros.ros.tools.harness import Recorder
 
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[2]
@@ -21,9 +29,9 @@ NS = 1_000_000_000
 def _random_checkpoint(path: Path, seed: int) -> Path:
     import torch
 
-    from integer_ros.model.checkpoint import save_checkpoint
     from integer_ros.config import ModelConfig
     from integer_ros.model.backbone import ResUNet
+    from integer_ros.model.checkpoint import save_checkpoint
 
     torch.manual_seed(seed)
     return save_checkpoint(path, ResUNet(ModelConfig()), ModelConfig())

@@ -9,15 +9,14 @@ effort for a best-effort driver.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from ros_helpers import merge, wait_for, wait_ready
 
 from integer_ros.ros.tools.harness import Recorder
-from ros_helpers import merge, wait_for, wait_ready
 
 pytestmark = pytest.mark.ros
 DRIVER = Path(__file__).with_name("plain_driver.py")
@@ -65,11 +64,10 @@ def test_a_driver_without_the_profile_reaches_the_node(start_node, graph, ros_en
 def test_auto_follows_publishers_that_come_and_go(start_node, graph):
     """Reliable and best-effort publishers in turn: the node re-subscribes each time and
     keeps running (the executor's threads never see a half-destroyed subscription)."""
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import PointCloud2
-
     from plain_driver import cloud
+    from rclpy.qos import qos_profile_sensor_data
     from ros_helpers import reliable
+    from sensor_msgs.msg import PointCloud2
 
     node = start_node(merge(CHEAP, {}))
     rec = Recorder(graph.node, lockstep=False, probe=False)

@@ -89,14 +89,13 @@ B_SENSOR = [1.2, 0.0, 1.7, 0.0, 0.0, np.pi / 2]  # the LiDAR turned 90 deg left 
 @pytest.mark.ros
 def test_base_odometry_tf_and_clouds_over_dds(sim_sequence, graph, start_node):
     """Three scans; the node with base_frame base_link and a turned sensor."""
-    from nav_msgs.msg import Odometry
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from ros_helpers import FAST, merge, read_clouds, reliable, wait_for, wait_ready
     from sensor_msgs.msg import PointCloud2
 
     from integer_ros.io.pointcloud2 import cloud_from_msg
     from integer_ros.ros.msgs import cloud_to_msg, matrix_from_pose
     from integer_ros.ros.tools.harness import Recorder
-    from ros_helpers import FAST, merge, read_clouds, reliable, wait_for, wait_ready
 
     tf_type = None
     if _tf2_msgs_available():

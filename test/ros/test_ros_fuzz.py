@@ -2,14 +2,14 @@
 
 import numpy as np
 import pytest
+from ros_helpers import FAST, merge, read_clouds, reliable, wait_ready, wait_until
+from test_ros_adapt import start_weights  # noqa: F401 - the fixture
 
 from integer_ros.errors import CloudFormatError
 from integer_ros.io.pc2_fuzz import corpus
 from integer_ros.io.pointcloud2 import cloud_from_msg
-from integer_ros.ros.tools.harness import Recorder
 from integer_ros.ros.msgs import cloud_to_msg
-from ros_helpers import FAST, merge, read_clouds, reliable, wait_ready, wait_until
-from test_ros_adapt import start_weights  # noqa: F401 - the fixture
+from integer_ros.ros.tools.harness import Recorder
 
 pytestmark = pytest.mark.ros
 NS = 1_000_000_000
@@ -115,7 +115,6 @@ def test_fuzz_corpus_through_the_register_node(sim_sequence, graph, start_node):
 def test_fuzz_corpus_through_the_adapt_node(graph, ros_env, tmp_path, start_weights):
     """The adapt node's intake thread counts every bad message and buffers the rest."""
     from sensor_msgs.msg import PointCloud2
-
     from test_ros_adapt import READY_S, TINY, AdaptProcess, Diag
 
     params = merge(TINY, {"model": {"checkpoint": str(start_weights)},

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import pytest
 import yaml
-
-from integer_ros.ros.tools.harness import NodeProcess, Recorder
 from ros_helpers import merge, reliable, wait_for, wait_ready
 from test_ros_default_qos import CHEAP
+
+from integer_ros.ros.tools.harness import NodeProcess, Recorder
 
 pytestmark = pytest.mark.ros
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,9 +43,8 @@ def _reliability(infos) -> set[str]:
 
 
 def test_two_namespaced_nodes_stay_apart(tmp_path, graph, ros_env):
-    from sensor_msgs.msg import PointCloud2
-
     from plain_driver import cloud
+    from sensor_msgs.msg import PointCloud2
 
     params = _params(tmp_path)
     nodes = {ns: NodeProcess(params, tmp_path / f"{ns}.log", ["-r", f"__ns:=/{ns}"],

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_helpers import errors_vs_truth, reliable, wait_ready, wait_until
 
 from integer_ros.ros.tools.harness import Recorder
-from ros_helpers import errors_vs_truth, reliable, wait_ready, wait_until
 
 KITTI = Path(__file__).resolve().parents[3] / "shared" / "data" / "kitti_real_11" / "velodyne"
 pytestmark = [pytest.mark.ros,

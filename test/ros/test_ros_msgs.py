@@ -2,15 +2,14 @@
 
 import numpy as np
 import pytest
-
 from ros_support import import_ros  # noqa: E402
 
 rclpy = import_ros("rclpy")  # a skip only where INTEGER_ROS_REQUIRE_ROS is unset
 
 from integer_ros import config as C  # noqa: E402
-from integer_ros.io.cloud import Cloud  # noqa: E402
 from integer_ros.errors import ConfigError  # noqa: E402
 from integer_ros.geometry import make_transform, rotation_about_axis  # noqa: E402
+from integer_ros.io.cloud import Cloud  # noqa: E402
 from integer_ros.ros import msgs  # noqa: E402
 from integer_ros.ros.params import declare_config, param_specs  # noqa: E402
 
@@ -117,8 +116,14 @@ def test_docs_table_lists_every_parameter():
 
 def test_player_qos_follows_the_recorded_offer():
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                    QosReliability, QosTime)
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
 
     from integer_ros.ros.player import qos_profile
 

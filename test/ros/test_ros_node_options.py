@@ -4,11 +4,11 @@ import time
 
 import numpy as np
 import pytest
+from ros_helpers import FAST, errors_vs_truth, merge, read_clouds, reliable, wait_ready, wait_until
 
 from integer_ros.geometry import invert
-from integer_ros.ros.tools.harness import Recorder
 from integer_ros.ros.msgs import cloud_to_msg, matrix_from_pose
-from ros_helpers import FAST, errors_vs_truth, merge, read_clouds, reliable, wait_ready, wait_until
+from integer_ros.ros.tools.harness import Recorder
 
 pytestmark = pytest.mark.ros
 NS = 1_000_000_000

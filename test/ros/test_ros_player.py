@@ -7,7 +7,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from ros_helpers import FRAMES, reliable, wait_until
 
 pytestmark = pytest.mark.ros
@@ -54,8 +53,14 @@ def test_window_rate_topics_and_clock_from_a_bare_mcap_file(sim_bag, graph, ros_
 def _best_effort_copy(bag: Path, out: Path) -> Path:
     """``bag``'s /gt/pose rewritten as if recorded from a best-effort, depth-5 publisher
     (the QoS in metadata.yaml and in the MCAP channel, as rosbag2 records it)."""
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                    QosReliability, QosTime)
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
     forever = QosTime(9223372036, 854775807)

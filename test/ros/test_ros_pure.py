@@ -9,9 +9,15 @@ import numpy as np
 import pytest
 
 from integer_ros.geometry import invert, make_transform, yaw_rotation
-from integer_ros.registration.odometry import (HUGE_VARIANCE, KeyframePolicy, OdometryTracker,
-                                  covariance_from_inliers, inliers_from_covariance,
-                                  rotation_vector, twist_from_motion)
+from integer_ros.registration.odometry import (
+    HUGE_VARIANCE,
+    KeyframePolicy,
+    OdometryTracker,
+    covariance_from_inliers,
+    inliers_from_covariance,
+    rotation_vector,
+    twist_from_motion,
+)
 from integer_ros.ros.pairing import DropOldestQueue, StampPairer
 from integer_ros.ros.stats import RollingStats
 

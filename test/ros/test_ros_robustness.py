@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from ros_helpers import FAST, merge, read_clouds, reliable, wait_ready, wait_until
 
 from integer_ros.io.cloud import Cloud
-from integer_ros.ros.tools.harness import Recorder
 from integer_ros.ros.msgs import cloud_to_msg
-from ros_helpers import FAST, merge, read_clouds, reliable, wait_ready, wait_until
+from integer_ros.ros.tools.harness import Recorder
 
 pytestmark = pytest.mark.ros
 NS = 1_000_000_000

@@ -9,11 +9,11 @@ import sys
 
 import numpy as np
 import pytest
+from ros_helpers import FAST, FRAMES, errors_vs_truth, merge, wait_ready, wait_until
 
 from integer_ros.geometry import invert
-from integer_ros.ros.tools.harness import Recorder
 from integer_ros.ros.msgs import covariance_from_msg, matrix_from_pose
-from ros_helpers import FAST, FRAMES, errors_vs_truth, merge, wait_ready, wait_until
+from integer_ros.ros.tools.harness import Recorder
 
 pytestmark = pytest.mark.ros
 # The node's registrator (FAST: FPFH, 1000 samples) chained offline over the same 20

@@ -18,7 +18,7 @@ from integer_ros.sim import scene as scene_mod
 from integer_ros.sim.config import SimConfig, default_poses_dir, load_sim_config
 from integer_ros.sim.realism import compare, estimate_rings, load_bin, scan_statistics
 from integer_ros.sim.sequence import simulate_sequence
-from integer_ros.sim.trajectory import (build_trajectory, read_calib_tr, read_kitti_poses)
+from integer_ros.sim.trajectory import build_trajectory, read_calib_tr, read_kitti_poses
 
 HAVE_KITTI = (default_poses_dir() / "poses" / "00.txt").is_file()
 needs_kitti = pytest.mark.skipif(not HAVE_KITTI, reason="shared/data/kitti_gt_poses absent")

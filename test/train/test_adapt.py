@@ -7,11 +7,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from integer_ros.train.adapt import (AdaptNodeConfig, BufferedScan, CheckpointRotation,
-                                    GapSchedule, GuardConfig, Health, ScanBuffer, judge,
-                                    load_adapt_config, thin_scan)
 from integer_ros.config import DataConfig
 from integer_ros.errors import CheckpointError, ConfigError
+from integer_ros.train.adapt import (
+    AdaptNodeConfig,
+    BufferedScan,
+    CheckpointRotation,
+    GapSchedule,
+    GuardConfig,
+    Health,
+    ScanBuffer,
+    judge,
+    load_adapt_config,
+    thin_scan,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 NS = 1_000_000_000

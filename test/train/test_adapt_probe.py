@@ -7,8 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from integer_ros.train.adapt import (HISTORY_CSV, PROBE_FILE, load_adapt_config, load_probe,
-                                    score_model)
+from integer_ros.train.adapt import (
+    HISTORY_CSV,
+    PROBE_FILE,
+    load_adapt_config,
+    load_probe,
+    score_model,
+)
 
 pytest.importorskip("open3d")
 sim = pytest.importorskip("integer_ros.sim")

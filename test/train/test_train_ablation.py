@@ -3,11 +3,10 @@
 import json
 
 import pytest
+from test_train_smoke import SMOKE, write_sequence
 
 from integer_ros.cli.main import main
 from integer_ros.train.ablation import VARIANTS, first_tir, variant_overrides
-
-from test_train_smoke import SMOKE, write_sequence
 
 
 def test_variant_overrides_switch_exactly_one_component(tmp_path):
@@ -26,10 +25,11 @@ def test_variant_overrides_switch_exactly_one_component(tmp_path):
 
 
 def test_ablate_trains_scores_and_tabulates(tmp_path, capsys):
+    from test_train_smoke import smoke_config
+
     from integer_ros.io.bag import convert_kitti
     from integer_ros.train.logs import read_log
     from integer_ros.train.trainer import train
-    from test_train_smoke import smoke_config
 
     seq = write_sequence(tmp_path / "seq" / "00", n_frames=10)
     bag = tmp_path / "bag"

@@ -4,14 +4,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_train_smoke import true_poses, write_sequence  # noqa: I001 (test helpers)
 
 from integer_ros.errors import ConfigError, DatasetError
 from integer_ros.geometry import invert
 from integer_ros.train.config import TrainConfig, load_train_config
-from integer_ros.train.data import (PairSchedule, build_store, frame_gap, open_stores,
-                                    pair_starts, sti_frames)
-
-from test_train_smoke import true_poses, write_sequence  # noqa: I001 (test helpers)
+from integer_ros.train.data import (
+    PairSchedule,
+    build_store,
+    frame_gap,
+    open_stores,
+    pair_starts,
+    sti_frames,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from test_train_smoke import SMOKE, write_sequence  # noqa: I001
 
 TEST_DIR = Path(__file__).resolve().parent

@@ -12,7 +12,6 @@ import copy
 import numpy as np
 import pytest
 import torch
-
 from test_train_smoke import Oracle, smoke_config, write_sequence
 
 STEPS = 30

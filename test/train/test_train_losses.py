@@ -5,8 +5,14 @@ import pytest
 import torch
 
 from integer_ros.train.config import RegLossConfig
-from integer_ros.train.losses import (anchor_corr_loss, anchor_push_loss, hardest_contrastive,
-                                      info_nce, positives_from_transform, radius_pairs)
+from integer_ros.train.losses import (
+    anchor_corr_loss,
+    anchor_push_loss,
+    hardest_contrastive,
+    info_nce,
+    positives_from_transform,
+    radius_pairs,
+)
 
 
 def _gen(seed: int = 0) -> torch.Generator:

@@ -9,7 +9,6 @@ the source is reproduces that failure on demand.
 import numpy as np
 import pytest
 import torch
-
 from test_train_smoke import Oracle, smoke_config, write_sequence  # noqa: I001
 
 

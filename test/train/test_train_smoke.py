@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from synthetic_street import street_scene as _scene  # noqa: F401 (used here and by importers)
+from synthetic_street import true_poses
 from torch import nn
 from torch.nn import functional as F
 
-from integer_ros.geometry import invert, make_transform, transform_points, yaw_rotation
-from synthetic_street import street_scene as _scene, true_poses  # noqa: F401 (used here and by importers)
+from integer_ros.geometry import invert, transform_points
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "config" / "train_smoke.yaml"
@@ -122,8 +123,8 @@ def full_run(sequence, tmp_path_factory):
 
 
 def test_run_writes_products_and_student_registers(full_run, sequence):
-    from integer_ros.model.checkpoint import model_from_checkpoint
     from integer_ros.config import RegistratorConfig, from_dict
+    from integer_ros.model.checkpoint import model_from_checkpoint
     from integer_ros.registration.registrator import Registrator
     from integer_ros.train.logs import read_log
 

@@ -9,9 +9,8 @@ must be true correspondences.  (Only this test fixture sees poses; the step neve
 import numpy as np
 import pytest
 import torch
-from torch import nn
-
 from test_train_smoke import Oracle, same_stats, smoke_config, write_sequence  # noqa: I001
+from torch import nn
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +25,7 @@ def setup(tmp_path_factory):
 
 
 def _run(setup, overrides=(), steps=2, monkeypatch=None):
-    from integer_ros.config import from_dict, to_dict
-    from integer_ros.config import merge, parse_override, unflatten
+    from integer_ros.config import from_dict, merge, parse_override, to_dict, unflatten
     from integer_ros.train import step as step_mod
     from integer_ros.train.config import TrainConfig
     from integer_ros.train.data import ScanPair

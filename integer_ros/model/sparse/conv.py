@@ -35,12 +35,28 @@ import math
 import torch
 from torch import nn
 
-from integer_ros.model.sparse.maps import (Pairs, downsample_coords, downsample_map,
-                                          downsample_pairs, neighbour_table, stride1_pairs,
-                                          upsample_map, upsample_pairs)
-from integer_ros.model.sparse.tensor import (ALGORITHMS, CoordIndex, KernelCache, SparseTensor, VoxelBatch,
-                            _check_kernel, coord_index, from_points, kernel_offsets,
-                            voxelize_fast)
+from integer_ros.model.sparse.maps import (
+    Pairs,
+    downsample_coords,
+    downsample_map,
+    downsample_pairs,
+    neighbour_table,
+    stride1_pairs,
+    upsample_map,
+    upsample_pairs,
+)
+from integer_ros.model.sparse.tensor import (
+    ALGORITHMS,
+    CoordIndex,
+    KernelCache,
+    SparseTensor,
+    VoxelBatch,
+    _check_kernel,
+    coord_index,
+    from_points,
+    kernel_offsets,
+    voxelize_fast,
+)
 
 # The public names of the three sparse modules, importable from here.
 __all__ = ["ALGORITHMS", "CoordIndex", "KernelCache", "Pairs", "SparseBatchNorm", "SparseConv3d",

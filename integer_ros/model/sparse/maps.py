@@ -36,8 +36,13 @@ import torch
 
 from integer_ros.errors import CloudFormatError
 from integer_ros.model.sparse import kernels
-from integer_ros.model.sparse.tensor import (_MARGIN, SparseTensor, _check_kernel, coord_index,
-                                             hits_table)
+from integer_ros.model.sparse.tensor import (
+    _MARGIN,
+    SparseTensor,
+    _check_kernel,
+    coord_index,
+    hits_table,
+)
 
 
 class Pairs(list):

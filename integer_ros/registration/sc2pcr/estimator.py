@@ -28,13 +28,24 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from integer_ros.registration.sc2pcr import bits
-from integer_ros.registration.sc2pcr.compatibility import (_gather, compatibility, consensus_sets, consensus_weights,
-                            hard_compatibility_, leading_eigenvector,
-                            second_order_compatibility)
 from integer_ros.config import SC2PCRConfig
 from integer_ros.registration.matching import sample_indices
-from integer_ros.registration.sc2pcr.pose_fit import count_inliers, refine_pose, residuals, weighted_kabsch
+from integer_ros.registration.sc2pcr import bits
+from integer_ros.registration.sc2pcr.compatibility import (
+    _gather,
+    compatibility,
+    consensus_sets,
+    consensus_weights,
+    hard_compatibility_,
+    leading_eigenvector,
+    second_order_compatibility,
+)
+from integer_ros.registration.sc2pcr.pose_fit import (
+    count_inliers,
+    refine_pose,
+    residuals,
+    weighted_kabsch,
+)
 
 __all__ = ["SC2PCRResult", "compatibility", "consensus_sets", "consensus_weights",
            "count_inliers", "distinct_runners_up", "estimate_pose", "hard_compatibility_",

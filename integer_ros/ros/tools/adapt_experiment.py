@@ -66,8 +66,8 @@ class ExperimentOptions:
 def adapt_params(base: Path | None, start: Path, ckpt_dir: Path, every: int,
                  overrides: list[str]) -> dict:
     """The adapt node's parameters: ``base`` YAML <- the experiment's <- ``overrides``."""
-    from integer_ros.train.adapt import load_adapt_config
     from integer_ros.config import to_dict
+    from integer_ros.train.adapt import load_adapt_config
 
     fixed = [f"model.checkpoint={start}", f"adapt.out_dir={ckpt_dir}", "adapt.resume=false",
              f"adapt.checkpoint_every={every}", "adapt.keep_last=100000", "node.qos=reliable"]
@@ -214,8 +214,8 @@ def plot_curve(path: Path, points: list[tuple[float, float]], metric: str, label
 
 
 def _has_poses(bag: Path) -> bool:
-    from integer_ros.io.bag import read_gt_poses
     from integer_ros.errors import BagError
+    from integer_ros.io.bag import read_gt_poses
 
     try:
         return len(read_gt_poses(bag)[0]) > 0
@@ -237,8 +237,7 @@ def posefree_reference(bag: Path, per_bin: int, overrides: list[str], bin_by: st
     import numpy as np
 
     from integer_ros.io.bag import iter_scans
-    from integer_ros.train.adapt.posefree import (DISTANCE_EDGES_M, TIME_EDGES_S,
-                                                  build_reference)
+    from integer_ros.train.adapt.posefree import DISTANCE_EDGES_M, TIME_EDGES_S, build_reference
 
     clouds = [(c.stamp_ns, c.points) for c in iter_scans(bag, topic="/points")]
     fpfh = _registrator(Path(), [*overrides, "registration.icp_refine=true"], "fpfh")
@@ -319,8 +318,8 @@ def format_history(rows: list[dict], scores: dict[str, dict], key: str) -> str:
 def run_adapt_experiment(opts: ExperimentOptions, log: Callable[[str], None] | None = None
                          ) -> int:
     """The experiment; returns the exit code (0). ``log`` receives every line of output."""
-    from integer_ros.evaluation.replay import score_checkpoints
     from integer_ros.evaluation.metrics import format_table
+    from integer_ros.evaluation.replay import score_checkpoints
     from integer_ros.io.results import make_results_dir
     from integer_ros.train.adapt.posefree import format_posefree
 

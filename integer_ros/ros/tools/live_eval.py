@@ -28,9 +28,18 @@ from integer_ros.config import RegisterNodeConfig, RegisterNodeSection, Registra
 from integer_ros.errors import BagError, ConfigError
 from integer_ros.evaluation.metrics import PairOutcome, TestPair, score_pair
 from integer_ros.evaluation.replay import EvaluateOptions
-from integer_ros.ros.tools.harness import (ANSWER_TIMEOUT_S, NODE_NAME, READY_TIMEOUT_S, Answer,
-                                           LiveRun, NodeProcess, Recorder, RosGraph,
-                                           ros_environment, wait_until)
+from integer_ros.ros.tools.harness import (
+    ANSWER_TIMEOUT_S,
+    NODE_NAME,
+    READY_TIMEOUT_S,
+    Answer,
+    LiveRun,
+    NodeProcess,
+    Recorder,
+    RosGraph,
+    ros_environment,
+    wait_until,
+)
 
 LIVE_QUEUE = 1000  # lock-step never queues more than one scan; this only guards the policy
 

@@ -31,8 +31,14 @@ from pathlib import Path
 from typing import Callable
 
 from integer_ros.errors import IntegerRosError
-from integer_ros.ros.tools.harness import (READY_TIMEOUT_S, NodeProcess, Recorder, RosGraph,
-                                           ros_environment, wait_until)
+from integer_ros.ros.tools.harness import (
+    READY_TIMEOUT_S,
+    NodeProcess,
+    Recorder,
+    RosGraph,
+    ros_environment,
+    wait_until,
+)
 
 Progress = Callable[[str], None]
 SETTLE_S = 0.3  # lock-step: wait this long after an answer so the node is idle when sampled
@@ -142,8 +148,13 @@ def soak(opts: SoakOptions, out: Path, progress: Progress | None = None) -> tupl
     """Run the soak (see the module docstring); its printable summary and the report."""
     import yaml
 
-    from integer_ros.evaluation.soak_stats import (Limits, format_samples, format_verdict, judge,
-                                                   problems)
+    from integer_ros.evaluation.soak_stats import (
+        Limits,
+        format_samples,
+        format_verdict,
+        judge,
+        problems,
+    )
 
     params_file = out / f"{opts.node}_params.yaml"
     params_file.write_text(yaml.safe_dump(

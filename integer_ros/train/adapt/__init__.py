@@ -11,18 +11,40 @@ adapter.py   the Adapter that ties them together
 settings.py  settings for a new sensor derived from a bag
 """
 
-from integer_ros.train.adapt.adapter import (ADAPT_STREAM, Adapter, IntervalOutcome,
-                                             apply_torch_settings)
-from integer_ros.train.adapt.buffer import (BufferedScan, ScanBuffer, ScanPick, split_segments,
-                                            thin_scan)
-from integer_ros.train.adapt.config import (AdaptNodeConfig, AdaptNodeSection, AdaptSection,
-                                            GuardConfig, ProbeConfig, ScheduleConfig,
-                                            load_adapt_config)
+from integer_ros.train.adapt.adapter import (
+                                             ADAPT_STREAM,
+                                             Adapter,
+                                             IntervalOutcome,
+                                             apply_torch_settings,
+)
+from integer_ros.train.adapt.buffer import (
+                                             BufferedScan,
+                                             ScanBuffer,
+                                             ScanPick,
+                                             split_segments,
+                                             thin_scan,
+)
+from integer_ros.train.adapt.config import (
+                                             AdaptNodeConfig,
+                                             AdaptNodeSection,
+                                             AdaptSection,
+                                             GuardConfig,
+                                             ProbeConfig,
+                                             ScheduleConfig,
+                                             load_adapt_config,
+)
 from integer_ros.train.adapt.guard import Verdict, gap_bucket, inliers_by_gap, judge
-from integer_ros.train.adapt.history import (HISTORY_CSV, HISTORY_JSON, IntervalRecord,
-                                             ScoreHistory)
-from integer_ros.train.adapt.probe import (PROBE_FILE, ProbePair, ProbeScore, load_probe,
-                                           probe_gaps, save_probe, score_model, select_probe)
+from integer_ros.train.adapt.history import HISTORY_CSV, HISTORY_JSON, IntervalRecord, ScoreHistory
+from integer_ros.train.adapt.probe import (
+                                             PROBE_FILE,
+                                             ProbePair,
+                                             ProbeScore,
+                                             load_probe,
+                                             probe_gaps,
+                                             save_probe,
+                                             score_model,
+                                             select_probe,
+)
 from integer_ros.train.adapt.rotation import PREFIX, SUFFIX, CheckpointRotation
 from integer_ros.train.adapt.schedule import GapSchedule, Health, interval_health
 

@@ -31,8 +31,15 @@ from integer_ros.train.adapt.buffer import BufferedScan, ScanBuffer, ScanPick, s
 from integer_ros.train.adapt.config import AdaptNodeConfig
 from integer_ros.train.adapt.guard import Verdict, inliers_by_gap, judge
 from integer_ros.train.adapt.history import IntervalRecord, ScoreHistory
-from integer_ros.train.adapt.probe import (PROBE_FILE, ProbePair, ProbeScore, load_probe,
-                                           save_probe, score_model, select_probe)
+from integer_ros.train.adapt.probe import (
+    PROBE_FILE,
+    ProbePair,
+    ProbeScore,
+    load_probe,
+    save_probe,
+    score_model,
+    select_probe,
+)
 from integer_ros.train.adapt.rotation import CheckpointRotation
 from integer_ros.train.adapt.schedule import GapSchedule, interval_health
 from integer_ros.train.data import crop_scan, step_rng, thin_cropped

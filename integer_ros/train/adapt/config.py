@@ -8,12 +8,30 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from integer_ros.config import (QOS_CHOICES, DataConfig, FPFHConfig, MatchingConfig, ModelConfig,
-                                SC2PCRConfig, load_config)
+from integer_ros.config import (
+    QOS_CHOICES,
+    DataConfig,
+    FPFHConfig,
+    MatchingConfig,
+    ModelConfig,
+    SC2PCRConfig,
+    load_config,
+)
 from integer_ros.config import require as _check
-from integer_ros.train.config import (ABContConfig, FGCConfig, FramesConfig, LogConfig, MDSConfig,
-                                      MotionGateConfig, PairsConfig, PBSAConfig, RegLossConfig,
-                                      STIConfig, TeacherStudentConfig, TrainConfig)
+from integer_ros.train.config import (
+    ABContConfig,
+    FGCConfig,
+    FramesConfig,
+    LogConfig,
+    MDSConfig,
+    MotionGateConfig,
+    PairsConfig,
+    PBSAConfig,
+    RegLossConfig,
+    STIConfig,
+    TeacherStudentConfig,
+    TrainConfig,
+)
 
 
 @dataclass
@@ -139,7 +157,7 @@ class AdaptNodeSection:
 
     qos: str = "sensor_data"  # input QoS: "sensor_data" (best effort, depth 5) | "reliable"
     reliable_depth: int = 100  # history depth of the reliable input profile
-    weights_topic: str = "/integer_ros/weights"  # published (best) checkpoints; "" off
+    weights_topic: str = "integer_ros/weights"  # published (best) checkpoints, relative; "" off
     diagnostics_period: float = 1.0  # s
 
     def __post_init__(self) -> None:

@@ -5,11 +5,11 @@ register node swaps weights, the before/after table and the curve are written.""
 import json
 
 import pytest
+from ros_helpers import merge
+from test_ros_adapt import OPEN_GUARD, TINY, start_weights  # noqa: F401 (fixture)
 
 from integer_ros.cli.main import main
 from integer_ros.config import flatten
-from test_ros_adapt import OPEN_GUARD, TINY, start_weights  # noqa: F401 (fixture)
-from ros_helpers import merge
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]  # ~50-90 s: nodes start, 36 s of adaptation
 

@@ -7,9 +7,9 @@ import sys
 
 import numpy as np
 import pytest
+from ros_helpers import FRAMES
 
 from integer_ros.evaluation.metrics import TestPair
-from ros_helpers import FRAMES
 
 pytestmark = pytest.mark.ros
 

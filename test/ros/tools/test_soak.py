@@ -6,8 +6,8 @@ import json
 import pytest
 
 from integer_ros.cli.main import main
-from integer_ros.ros.tools import soak
 from integer_ros.ros.player import header_stamp_ns
+from integer_ros.ros.tools import soak
 
 pytestmark = pytest.mark.ros
 SCANS = 40
@@ -72,12 +72,11 @@ def test_adapt_soak_trains_and_checkpoints(tiny_bag, tmp_path):
 
 
 def test_with_stamp_rewrites_only_the_header_stamp():
+    import numpy as np
     from rclpy.serialization import serialize_message
 
     from integer_ros.io.cloud import Cloud
     from integer_ros.ros.msgs import cloud_to_msg
-
-    import numpy as np
 
     raw = serialize_message(cloud_to_msg(Cloud(np.ones((5, 3), np.float32)), stamp_ns=7))
     new = soak.with_stamp(raw, 1_700_000_000_123_456_789)
