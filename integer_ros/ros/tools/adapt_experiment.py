@@ -27,7 +27,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -37,7 +37,7 @@ REGISTRATOR_SECTIONS = ("data.", "sc2pcr.", "matching.")  # derived keys scoring
 ADAPT_STOP_S = 600.0  # the adapt node's save on SIGINT waits for its step (ros/adapt_node.py)
 
 
-@dataclass
+@dataclass(frozen=True)
 class ExperimentOptions:
     """What one experiment does (the CLI's flags, integer_ros/cli/adapt_experiment.py)."""
 
@@ -327,7 +327,7 @@ def run_adapt_experiment(opts: ExperimentOptions, log: Callable[[str], None] | N
     if not opts.start.is_file():
         raise ConfigError(f"--start {opts.start}: no such checkpoint")
     derived = derived_settings(opts, log)
-    opts.overrides = [*derived, *opts.overrides]
+    opts = replace(opts, overrides=[*derived, *opts.overrides])
     eval_set = [o for o in derived if o.startswith(REGISTRATOR_SECTIONS)] + list(opts.eval_set)
     with_gt = _has_poses(opts.test_bag)
     ref = None
