@@ -1,5 +1,6 @@
 """`make` on a fresh machine: Debian's libusb (open3d needs it) is checked or installed."""
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -29,5 +30,6 @@ def test_libusb_missing_and_not_installable_says_what_to_run():
     # ldconfig that lists nothing, apt-get that fails: what a machine without it shows
     proc = _make("LDCONFIG=true", "APT_GET=false")
     assert proc.returncode == 2
-    said = [ln for ln in proc.stderr.splitlines() if not ln.startswith("make:")]
+    # make's own error line is "make:", or "make[1]:" under a parent make (make test)
+    said = [ln for ln in proc.stderr.splitlines() if not re.match(r"make(\[\d+\])?:", ln)]
     assert len(said) == 1 and HINT in said[0], proc.stderr
