@@ -292,7 +292,7 @@ class Registrator:
         if self.cfg.registration.method == "fpfh-ransac" and source.kind == "fpfh":
             return self._register_ransac(source, target, timings)
         t0 = time.perf_counter()
-        src_xyz, tgt_xyz = self._correspondences(source, target)
+        src_xyz, tgt_xyz = self.correspondences(source, target)
         timings["matching"] = _ms(t0)
         t0 = time.perf_counter()
         from integer_ros.registration.sc2pcr.estimator import sc2pcr
@@ -307,7 +307,9 @@ class Registrator:
         return result
 
     # ------------------------------------------------------------------ pieces
-    def _correspondences(self, source: ScanFeatures, target: ScanFeatures):
+    def correspondences(self, source: ScanFeatures, target: ScanFeatures):
+        """The matched keypoints of the two scans' samples: ``(K, 3)`` source and target
+        tensors on the registrator's device (the estimator's input)."""
         import torch
 
         from integer_ros.registration.matching import match_features

@@ -89,6 +89,23 @@ def _play(graph, bag: Path) -> None:
                                         rate=2.0, wait_for_subscribers=1)).play()
 
 
+def _announcements(graph) -> list[str]:
+    """Every checkpoint path announced on the weights topic, in arrival order."""
+    from std_msgs.msg import String
+
+    announced: list[str] = []
+    graph.node.create_subscription(String, "/integer_ros/weights",
+                                   lambda m: announced.append(m.data), reliable(10))
+    return announced
+
+
+def _side_register(start_node):
+    """A register node that listens elsewhere: only the adapt node trains on the bag."""
+    return start_node(merge(FAST, {"model": {"num_threads": 1},
+                                   "node": {"qos": "reliable", "diagnostics_period": 0.3}}),
+                      "-r", "points:=/register_points")
+
+
 class Diag:
     """The adapt node's /diagnostics values, read through the harness' Recorder."""
 
@@ -126,14 +143,9 @@ def test_adaptation_hot_swap_services_and_resume_after_kill_9(sim_bag, sim_seque
     params = merge(merge(TINY, OPEN_GUARD), {"model": {"checkpoint": str(start_weights)},
                                               "adapt": {"out_dir": str(out),
                                                         "checkpoint_every": 3}})
-    # the register node listens elsewhere: only the adapt node trains on the bag
-    register = start_node(merge(FAST, {"model": {"num_threads": 1},
-                                       "node": {"qos": "reliable", "diagnostics_period": 0.3}}),
-                          "-r", "points:=/register_points")
+    register = _side_register(start_node)
     adapt = start_adapt(params)
-    announced: list[str] = []
-    graph.node.create_subscription(String, "/integer_ros/weights",
-                                   lambda m: announced.append(m.data), reliable(10))
+    announced = _announcements(graph)
     reg = Recorder(graph.node, lockstep=False, probe=False)
     diag = Diag(graph, adapt)
     d = diag.until(lambda v: True, "the adapt node", READY_S)
@@ -223,16 +235,13 @@ def test_adaptation_hot_swap_services_and_resume_after_kill_9(sim_bag, sim_seque
 
 def test_guard_refuses_a_collapsed_update(sim_bag, graph, start_adapt, start_weights,
                                           tmp_path):
-    from std_msgs.msg import String
 
     out = tmp_path / "adapt_out"
     params = merge(TINY, {"model": {"checkpoint": str(start_weights)},
                           "adapt": {"out_dir": str(out), "checkpoint_every": 1},
                           "guard": {"min_teacher_inliers": 1e9}})  # nothing can pass
     adapt = start_adapt(params)
-    announced: list[str] = []
-    graph.node.create_subscription(String, "/integer_ros/weights",
-                                   lambda m: announced.append(m.data), reliable(10))
+    announced = _announcements(graph)
     diag = Diag(graph, adapt)
     diag.until(lambda v: True, "the adapt node", READY_S)
     _play(graph, sim_bag)
@@ -252,8 +261,6 @@ def test_the_register_node_only_ever_receives_the_best_checkpoint(
     roll back; the register node ends on the best, the score history is in the folder."""
     import json
 
-    from std_msgs.msg import String
-
     from integer_ros.model.checkpoint import checkpoint_id
 
     out = tmp_path / "adapt_out"
@@ -264,13 +271,9 @@ def test_the_register_node_only_ever_receives_the_best_checkpoint(
         "schedule": {"gap_max_s": 1.0, "start_s": 0.5},
         "probe": {"pairs": 3, "min_span_s": 1.0, "min_reference_inliers": 20, "margin": 0.0,
                   "num_samples": 1000}})
-    register = start_node(merge(FAST, {"model": {"num_threads": 1},
-                                       "node": {"qos": "reliable", "diagnostics_period": 0.3}}),
-                          "-r", "points:=/register_points")
+    register = _side_register(start_node)
     adapt = start_adapt(params)
-    announced: list[str] = []
-    graph.node.create_subscription(String, "/integer_ros/weights",
-                                   lambda m: announced.append(m.data), reliable(10))
+    announced = _announcements(graph)
     reg = Recorder(graph.node, lockstep=False, probe=False)
     diag = Diag(graph, adapt)
     diag.until(lambda v: True, "the adapt node", READY_S)

@@ -74,8 +74,8 @@ def build_reference(clouds_of, stamps_ns: np.ndarray, registrator, per_bin: int 
             desc[k] = registrator.describe(ref.clouds[k])
         return desc[k]
 
-    dist_edges = edges if bin_by == "distance" else None
-    cands = _candidates(ref.stamps_ns, TIME_EDGES_S if dist_edges else edges, per_bin)
+    # distance bins are known only after registering: candidates come from the time bins
+    cands = _candidates(ref.stamps_ns, TIME_EDGES_S if bin_by == "distance" else edges, per_bin)
     for i, j in cands:
         res = registrator.register_features(describe(i), describe(j))
         if not res.converged:

@@ -138,19 +138,11 @@ def match_inlier_ratio(reg, source, target, T_ref: np.ndarray, threshold: float)
     """Share of the candidate's feature matches (the registrator's sampling and matching)
     within ``threshold`` of each other under the reference pose: feature quality at a
     fixed threshold, whatever pose the estimator then picks."""
-    import torch
-
     from integer_ros.geometry import transform_points
-    from integer_ros.registration.matching import match_features
 
-    m = reg.cfg.matching
-    fs = source.feats[torch.as_tensor(source.sample)]
-    ft = target.feats[torch.as_tensor(target.sample)]
-    if len(fs) == 0 or len(ft) == 0:
+    if len(source.sample) == 0 or len(target.sample) == 0:
         return 0.0
-    si, ti, _ = match_features(fs, ft, mode=m.mode, topk=m.topk)
-    src = source.keypoints[source.sample[si.cpu().numpy()]]
-    tgt = target.keypoints[target.sample[ti.cpu().numpy()]]
+    src, tgt = (x.cpu().numpy() for x in reg.correspondences(source, target))
     d = np.linalg.norm(transform_points(T_ref, src) - tgt, axis=1)
     return float(np.mean(d < threshold))
 
