@@ -2,10 +2,10 @@
 
 Steps for one pair (each a small core module):
   1. preprocess: finite, range crop, point cap          (preprocess.py)
-  2. describe each scan once: learned student features   (model.py) or FPFH (fpfh.py),
+  2. describe each scan once: learned student features   (model/backbone.py) or FPFH (fpfh.py),
      then a seeded sample of ``matching.num_samples`` keypoints
   3. match sampled features one-way / mutual / top-k    (matching.py)
-  4. SC2-PCR on the correspondences                      (sc2pcr.py), or Open3D RANSAC
+  4. SC2-PCR on the correspondences                      (sc2pcr/), or Open3D RANSAC
   5. optional checks by above-ground overlap (overlap.py): when the learned result
      overlaps little, SC2-PCR's distinct runner-up poses are scored too
      (``pose_alternatives``) and the source is turned by each configured yaw, described

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+import sys
 import time
 from pathlib import Path
 
@@ -14,6 +16,15 @@ FRAMES = 21  # 20 consecutive pairs: 95% allows one failure
 # ~0.3 s a pair with 1000 samples (5000, the default, takes ~3.5 s and is as accurate here).
 FAST = {"matching": {"num_samples": 1000}, "model": {"checkpoint": "none"}}
 NODE_READY_S = 120.0
+
+
+def ros2_run(executable: str) -> list[str]:
+    """The command `ros2 run integer_ros EXECUTABLE` runs: the console-script entry point
+    that setup.py installs into lib/integer_ros under colcon (a plain pip install does not
+    put it on PATH), called as that script calls it."""
+    setup = (Path(__file__).resolve().parents[2] / "setup.py").read_text()
+    module, func = re.search(rf'"{executable} = ([\w.]+):(\w+)"', setup).groups()
+    return [sys.executable, "-c", f"import sys; from {module} import {func}; sys.exit({func}())"]
 
 
 def merge(base: dict, extra: dict) -> dict:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from ros_helpers import FAST, call_service, merge, read_clouds, reliable, wait_until
+from ros_helpers import FAST, call_service, merge, read_clouds, reliable, ros2_run, wait_until
 
 from integer_ros.ros.msgs import cloud_to_msg
 from integer_ros.ros.tools.harness import NodeProcess, Recorder
@@ -314,7 +314,7 @@ def test_the_register_node_only_ever_receives_the_best_checkpoint(
 
 
 MODULE = [sys.executable, "-m", "integer_ros", "adapt"]
-SCRIPT = [str(Path(sys.executable).with_name("adapt"))]
+SCRIPT = ros2_run("adapt")
 
 
 @pytest.mark.parametrize("cmd, args, line", [
@@ -329,8 +329,6 @@ SCRIPT = [str(Path(sys.executable).with_name("adapt"))]
      "'default', 'none' or the path of a trained checkpoint"),
 ])
 def test_bad_parameters_exit_2_with_one_line(cmd, args, line, ros_env, tmp_path):
-    if not Path(cmd[0]).exists():
-        pytest.skip("console script not installed")
     proc = subprocess.run(cmd + ["--ros-args", "--params-file", str(ROOT / "config" / "adapt.yaml"),
                                  "-p", f"adapt.out_dir:={tmp_path / 'out'}", *args],
                           env=ros_env, capture_output=True, text=True, timeout=60)

@@ -13,6 +13,7 @@ from ros_helpers import (
     merge,
     read_clouds,
     reliable,
+    ros2_run,
     set_remote_parameter,
     wait_ready,
     wait_until,
@@ -161,11 +162,9 @@ def test_sigterm_finishes_the_scan_in_progress_and_exits_zero(sim_sequence, grap
 
 @pytest.mark.parametrize("cmd", [
     [sys.executable, "-m", "integer_ros", "register"],
-    [str(Path(sys.executable).with_name("register"))],
+    ros2_run("register"),
 ])
 def test_bad_parameter_value_exits_2_with_one_line(cmd, ros_env):
-    if not Path(cmd[0]).exists():
-        pytest.skip("console script not installed")
     proc = subprocess.run(cmd + ["--ros-args", "--params-file",
                                  str(ROOT / "config" / "register.yaml"),
                                  "-p", "node.queue_size:=0"],
