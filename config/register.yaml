@@ -70,6 +70,7 @@
       sensor_frame: ''
       base_frame: ''            # e.g. base_link; '': the odometry is of the sensor frame
       base_T_sensor: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # x y z roll pitch yaw of the sensor in base_frame
+      extrinsic_from_tf: false   # true: base_T_sensor from /tf_static (needs tf2_msgs)
       publish_tf: auto          # odom -> base on /tf: auto | true | false
       invert_tf: false          # publish base -> odom (wheel odometry owns the tree)
       cloud_voxel_size: 0.5

@@ -422,6 +422,9 @@ class RegisterNodeSection:
     base_frame: str = ""
     # sensor pose in base_frame: x, y, z (m), roll, pitch, yaw (rad, fixed axes X-Y-Z)
     base_T_sensor: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # true: base_T_sensor from /tf_static (base_frame <- sensor frame, through any chain
+    # of static frames; needs tf2_msgs); scans wait, skipped and counted, until it is there
+    extrinsic_from_tf: bool = False
     # odom -> base on /tf: "auto" (when tf2_msgs imports), "true" (error without it), "false"
     publish_tf: str = "auto"
     invert_tf: bool = False  # publish base -> odom instead (wheel odometry owns the tree)
@@ -460,5 +463,7 @@ def _validate_node(cfg: RegisterNodeSection) -> None:
            f"node.publish_tf '{cfg.publish_tf}': use one of {', '.join(SWITCH_CHOICES)}")
     _check(len(cfg.base_T_sensor) == 6,
            "node.base_T_sensor needs 6 numbers: x, y, z, roll, pitch, yaw")
+    _check(not cfg.extrinsic_from_tf or cfg.base_frame,
+           "node.extrinsic_from_tf needs node.base_frame (the frame the extrinsic is in)")
     _check(cfg.cloud_voxel_size > 0 and cfg.local_map_scans >= 1,
            "node: need cloud_voxel_size > 0 and local_map_scans >= 1")

@@ -29,6 +29,45 @@ def transform_from_xyz_rpy(values) -> np.ndarray:
     return make_transform(R, [x, y, z])
 
 
+class StaticTree:
+    """The static transforms heard on ``/tf_static``, and the chain between two frames.
+
+    ``add(parent, child, T_parent_child)`` keeps the newest transform of each child (a
+    frame has one parent in TF); :meth:`lookup` composes the chain from ``target`` down
+    to ``source``, through any number of intermediate frames (``base_link -> mount ->
+    lidar``), or gives None while a link is missing.
+    """
+
+    def __init__(self) -> None:
+        self._parent: dict[str, tuple[str, np.ndarray]] = {}
+
+    def add(self, parent: str, child: str, T_parent_child: np.ndarray) -> None:
+        parent, child = parent.lstrip("/"), child.lstrip("/")
+        if parent and child and parent != child:
+            self._parent[child] = (parent, np.asarray(T_parent_child, dtype=np.float64))
+
+    def _to_root(self, frame: str) -> list[tuple[str, np.ndarray]]:
+        """``[(frame, T_frame_frame), (parent, T_parent_frame), ...]`` up to the root."""
+        chain, T, seen = [(frame, np.eye(4))], np.eye(4), {frame}
+        while frame in self._parent:
+            frame, T_pc = self._parent[frame]
+            if frame in seen:  # a loop in what was heard: no answer through it
+                break
+            seen.add(frame)
+            T = T_pc @ T
+            chain.append((frame, T))
+        return chain
+
+    def lookup(self, target: str, source: str) -> np.ndarray | None:
+        """``T_target_source`` through the common ancestor, or None (not connected)."""
+        target, source = target.lstrip("/"), source.lstrip("/")
+        up_source = dict(self._to_root(source))  # frame -> T_frame_source
+        for frame, T_frame_target in self._to_root(target):
+            if frame in up_source:
+                return invert(T_frame_target) @ up_source[frame]
+        return None
+
+
 def _skew(p: np.ndarray) -> np.ndarray:
     return np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
 

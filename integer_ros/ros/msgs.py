@@ -128,6 +128,16 @@ def tf_message_type():
     return TFMessage
 
 
+def transforms_of(msg) -> list[tuple[str, str, np.ndarray]]:
+    """``(parent, child, T_parent_child)`` of every transform in a TFMessage."""
+    out = []
+    for t in msg.transforms:
+        q, p = t.transform.rotation, t.transform.translation
+        T = make_transform(matrix_from_quaternion([q.x, q.y, q.z, q.w]), [p.x, p.y, p.z])
+        out.append((t.header.frame_id, t.child_frame_id, T))
+    return out
+
+
 def points_msg(points: np.ndarray, frame_id: str, stamp_ns: int) -> PointCloud2:
     """x y z float32 PointCloud2 of ``points`` (N, 3), e.g. a cloud in ``odom``."""
     return cloud_to_msg(Cloud(np.asarray(points, dtype=np.float32)), frame_id, stamp_ns)

@@ -15,6 +15,7 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
@@ -38,7 +39,7 @@ from integer_ros.registration.odometry import (
     covariance_from_inliers,
 )
 from integer_ros.ros import input_qos as qos_rules
-from integer_ros.ros.frames import BaseFrame, transform_from_xyz_rpy
+from integer_ros.ros.frames import BaseFrame, StaticTree, transform_from_xyz_rpy
 from integer_ros.ros.heap import trim_heap
 from integer_ros.ros.msgs import (
     cloud_from_msg,
@@ -52,6 +53,7 @@ from integer_ros.ros.msgs import (
     stamp_to_ns,
     tf_message_type,
     transform_stamped_msg,
+    transforms_of,
 )
 from integer_ros.ros.pairing import DropOldestQueue, StampPairer
 from integer_ros.ros.params import (
@@ -102,6 +104,9 @@ WEIGHTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,  # late RViz gets the last
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TF_STATIC_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,  # tf2's /tf_static
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,  # tf2's own /tf profile
                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 QOS_CHECK_S = 1.0  # node.qos auto: how often the publishers of the input are looked at
@@ -123,7 +128,10 @@ class RegisterNode(LoopNode, Node):
 
         n = self.cfg.node
         self._tf_type = self._tf_message_type(n.publish_tf)  # ConfigError before torch
-        self.frames = BaseFrame(transform_from_xyz_rpy(n.base_T_sensor))
+        self.frames: BaseFrame | None = BaseFrame(transform_from_xyz_rpy(n.base_T_sensor))
+        self._static = self._static_tree(n)  # ConfigError before torch
+        if self._static is not None:
+            self.frames = None  # until /tf_static gives base_frame <- sensor frame
         self.registrator = Registrator(self.cfg)
         self.queue: DropOldestQueue = DropOldestQueue(n.queue_size)
         self.tracker = OdometryTracker(KeyframePolicy(n.keyframe_distance, n.keyframe_time))
@@ -166,6 +174,9 @@ class RegisterNode(LoopNode, Node):
         self.create_service(Trigger, "~/reset", self._on_reset, callback_group=control)
         self.create_service(Trigger, "~/reload_weights", self._on_reload,
                             callback_group=control)
+        if self._static is not None:
+            self.create_subscription(tf_message_type(), "/tf_static", self._on_tf_static,
+                                     TF_STATIC_QOS, callback_group=control)
         if n.watch_weights and n.weights_topic:
             self.create_subscription(String, n.weights_topic, self._on_weights_announced,
                                      WEIGHTS_QOS, callback_group=control)
@@ -197,6 +208,46 @@ class RegisterNode(LoopNode, Node):
         if tf_type is None:
             self.get_logger().warning(f"TF {TF_MISSING}")
         return tf_type
+
+    def _static_tree(self, n: RegisterNodeSection) -> StaticTree | None:
+        """node.extrinsic_from_tf: the tree /tf_static fills; ConfigError without tf2_msgs."""
+        if not n.extrinsic_from_tf:
+            return None
+        if tf_message_type() is None:
+            raise ConfigError("node.extrinsic_from_tf is true, but tf2_msgs cannot be "
+                              "imported: install ros-jazzy-tf2-msgs, or set it false and "
+                              "give node.base_T_sensor")
+        return StaticTree()
+
+    def _on_tf_static(self, msg) -> None:
+        with self._state_lock:
+            for parent, child, T in transforms_of(msg):
+                self._static.add(parent, child, T)
+
+    def _extrinsic_ready(self, scan: Scan) -> bool:
+        """True once base_T_sensor is known; with node.extrinsic_from_tf it is looked up
+        on /tf_static for the scan's frame, and a scan before it is skipped and counted."""
+        if self.frames is not None:
+            return True
+        base = self.cfg.node.base_frame
+        with self._state_lock:
+            T = self._static.lookup(base, scan.frame_id)
+        if T is None:
+            self._count("waiting_for_extrinsic")
+            self.get_logger().warning(
+                f"skipping scan: no {base} <- {scan.frame_id} on /tf_static yet "
+                f"(node.extrinsic_from_tf; {self.counts['waiting_for_extrinsic']} skipped)",
+                throttle_duration_sec=LOG_THROTTLE_S)
+            return False
+        self.frames = BaseFrame(T)
+        self.get_logger().info(f"extrinsic {base} <- {scan.frame_id} from /tf_static: "
+                               f"xyz {np.round(T[:3, 3], 3).tolist()}")
+        return True
+
+    def _extrinsic_state(self) -> str:
+        if self._static is None:
+            return "node.base_T_sensor"
+        return "from /tf_static" if self.frames is not None else "waiting for /tf_static"
 
     def _tf_state(self) -> str:
         n = self.cfg.node
@@ -377,6 +428,8 @@ class RegisterNode(LoopNode, Node):
             self._bad_message(f"not deskewed: {err}")
 
     def _process_scan(self, scan: Scan) -> None:
+        if not self._extrinsic_ready(scan):
+            return
         self._deskew(scan)
         feats = self._describe(scan)
         if feats is None:
@@ -582,6 +635,8 @@ class RegisterNode(LoopNode, Node):
             "input_qos_switches": c["input_qos_switches"],
             "odometry_frame": self.cfg.node.base_frame or "sensor frame",
             "tf": self._tf_state(), "deskewed_scans": c["deskewed"],
+            "extrinsic": self._extrinsic_state(),
+            "waiting_for_extrinsic": c["waiting_for_extrinsic"],
         }
         inl = self.stats.summary("inliers")
         values["inliers_median"] = f"{inl['median']:.0f}"

@@ -1,5 +1,6 @@
-"""The packed-bit SC2 product against the float32 GEMM it replaces: the same counts, so
-the same estimate, bit for bit."""
+"""The compiled compatibility pass and the packed-bit SC2 product against the torch code
+they replace: the same matrix up to the torch pass's rounding, the same counts, the same
+estimate."""
 
 import numpy as np
 import pytest
@@ -41,9 +42,28 @@ def test_packed_product_equals_the_float32_gemm(n):
     want = second_order_compatibility(hard_compatibility_(soft.clone()), seeds)
     assert got.dtype == want.dtype == torch.float32
     assert torch.equal(got, want)
-    # the packed columns are the hard matrix's columns (it is not exactly symmetric)
+    # the packed columns are the hard matrix's columns
     unpacked = np.unpackbits(col_bits.view(np.uint8), axis=1, bitorder="little")[:, :n]
     np.testing.assert_array_equal(unpacked.T, (soft > 0).numpy())
+
+
+@pytest.mark.parametrize("n", [1, 65, 2000])
+def test_compiled_compatibility_is_the_torch_matrix(n):
+    """The one-pass numba matrix (direct differences) is the blocked torch pass's (a
+    matmul expansion, ~1e-3 off for points 40 m out) within its rounding, exactly
+    symmetric, and its bits are its own ``> 0``; a wrong sign or threshold fails."""
+    src, tgt = correspondences(n + 1, n)
+    col_bits = np.zeros((n, bits.words(n)), np.uint64)
+    got = compatibility(src, tgt, 0.6, col_bits=col_bits)  # numba on the CPU
+    want = compatibility(src, tgt, 0.6)  # torch blocks
+    d = (torch.cdist(src.double(), src.double()) - torch.cdist(tgt.double(), tgt.double()))
+    exact = (1.0 - d * d / 0.36).clamp(min=0.0)  # float64 reference
+    assert float((got.double() - exact).abs().max()) < 1e-4  # float32 at 50 m: ~3e-5
+    assert float((want.double() - exact).abs().max()) < 3e-3
+    assert torch.equal(got, got.T)
+    unpacked = np.unpackbits(col_bits.view(np.uint8), axis=1, bitorder="little")[:, :n]
+    np.testing.assert_array_equal(unpacked, (got > 0).numpy())
+    assert int(((got > 0) != (want > 0)).sum()) <= max(2, n * n // 100000)
 
 
 @pytest.mark.parametrize("threads", [1, 2])
@@ -60,7 +80,9 @@ def test_bits_kernel_gives_the_float32_estimate(monkeypatch, threads):
     finally:
         torch.set_num_threads(saved)
     a, b = results["float32"], results["bits"]
-    np.testing.assert_array_equal(a.T_target_source, b.T_target_source)
+    # the bits kernel's matrix comes from the compiled pass, exact where the torch one
+    # rounds: the same pose to float32 rounding, the same inliers
+    np.testing.assert_allclose(a.T_target_source, b.T_target_source, atol=1e-4)
     np.testing.assert_array_equal(a.inlier_mask, b.inlier_mask)
     assert a.num_seeds == b.num_seeds and a.num_inliers > 800
 

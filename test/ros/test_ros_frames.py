@@ -7,7 +7,7 @@ import pytest
 
 from integer_ros.geometry import invert, make_transform, rotation_about_axis
 from integer_ros.registration.odometry import twist_from_motion
-from integer_ros.ros.frames import BaseFrame, transform_from_xyz_rpy
+from integer_ros.ros.frames import BaseFrame, StaticTree, transform_from_xyz_rpy
 
 
 def test_xyz_rpy_follows_ros_fixed_axes():
@@ -37,6 +37,61 @@ def test_base_odometry_and_twist_match_the_base_motion():
     assert np.allclose(w0, w_ref) and np.allclose(v0, v_ref, atol=0.1)
     assert frames.covariance(np.eye(6)).shape == (6, 6)
     assert BaseFrame(np.eye(4)).identity and not frames.identity
+
+
+def test_static_tree_composes_chains_and_says_when_it_cannot():
+    """base_link -> mount -> lidar (and base_link -> imu): every lookup is the product of
+    the links, either way round and across branches; a missing link gives None."""
+    B_mount = transform_from_xyz_rpy([1.0, 0.0, 1.5, 0.0, 0.1, 0.0])
+    M_lidar = transform_from_xyz_rpy([0.2, 0.0, 0.3, 0.0, 0.0, np.pi / 2])
+    B_imu = transform_from_xyz_rpy([-0.5, 0.1, 0.2, 0.0, 0.0, 0.3])
+    tree = StaticTree()
+    assert tree.lookup("base_link", "lidar") is None
+    tree.add("base_link", "mount", B_mount)
+    assert tree.lookup("base_link", "lidar") is None  # mount -> lidar not heard yet
+    tree.add("/mount", "lidar", M_lidar)  # a leading slash names the same frame
+    tree.add("base_link", "imu", B_imu)
+    assert np.allclose(tree.lookup("base_link", "lidar"), B_mount @ M_lidar)
+    assert np.allclose(tree.lookup("lidar", "base_link"), invert(B_mount @ M_lidar))
+    assert np.allclose(tree.lookup("imu", "lidar"), invert(B_imu) @ B_mount @ M_lidar)
+    assert np.allclose(tree.lookup("lidar", "lidar"), np.eye(4))
+    assert tree.lookup("base_link", "camera") is None
+    tree.add("mount", "lidar", np.eye(4))  # re-published: the newest wins
+    assert np.allclose(tree.lookup("base_link", "lidar"), B_mount)
+    tree.add("lidar", "base_link", np.eye(4))  # a loop: never an endless walk
+    assert tree.lookup("base_link", "camera") is None
+
+
+def test_transforms_of_a_tf_message():
+    """TFMessage.transforms -> (parent, child, T); geometry_msgs' own TransformStamped in
+    a plain container (tf2_msgs, whose TFMessage holds the list, is not on PyPI)."""
+    pytest.importorskip("geometry_msgs")
+    from types import SimpleNamespace
+
+    from integer_ros.ros.msgs import transform_stamped_msg, transforms_of
+
+    T = transform_from_xyz_rpy([0.3, -0.1, 1.9, 0.02, -0.03, 2.0])
+    msg = SimpleNamespace(transforms=[transform_stamped_msg(T, 0, "base_link", "velodyne")])
+    [(parent, child, got)] = transforms_of(msg)
+    assert (parent, child) == ("base_link", "velodyne")
+    assert np.allclose(got, T)
+
+
+def test_extrinsic_from_tf_without_tf2_msgs_is_a_config_error(ros_env):
+    import subprocess
+    import sys
+
+    if _tf2_msgs_available():
+        pytest.skip("tf2_msgs is installed: node.extrinsic_from_tf is valid here")
+    proc = subprocess.run([sys.executable, "-m", "integer_ros", "register", "--ros-args",
+                           "-p", "node.extrinsic_from_tf:=true", "-p",
+                           "node.base_frame:=base_link"], env=ros_env,
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("register:")]
+    assert lines == ["register: error: node.extrinsic_from_tf is true, but tf2_msgs cannot "
+                     "be imported: install ros-jazzy-tf2-msgs, or set it false and give "
+                     "node.base_T_sensor"], proc.stderr[-2000:]
 
 
 # --------------------------------------------------------------------------- over DDS
@@ -161,6 +216,49 @@ def test_base_odometry_tf_and_clouds_over_dds(sim_sequence, graph, start_node):
     assert node.stop() == 0
 
 
+@pytest.mark.ros
+def test_extrinsic_from_tf_static_over_dds(sim_sequence, graph, start_node):
+    """A scan before /tf_static is skipped and counted; then the base odometry uses the
+    extrinsic heard there (needs tf2_msgs: a real ROS install)."""
+    if not _tf2_msgs_available():
+        pytest.skip("tf2_msgs is not installed (not on PyPI): /tf_static cannot be "
+                    "published here; the refusal is tested above")
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from ros_helpers import FAST, merge, read_clouds, reliable, wait_for, wait_ready
+    from sensor_msgs.msg import PointCloud2
+    from tf2_msgs.msg import TFMessage
+
+    from integer_ros.ros.msgs import cloud_to_msg, matrix_from_pose, transform_stamped_msg
+    from integer_ros.ros.tools.harness import Recorder
+
+    node = start_node(merge(FAST, {"node": {"base_frame": "base_link", "qos": "reliable",
+                                            "extrinsic_from_tf": True, "queue_size": 10}}))
+    g = graph.node
+    pub = g.create_publisher(PointCloud2, "/points", reliable(10))
+    rec = Recorder(g, lockstep=False, probe=False)
+    wait_ready(node, rec, [pub])
+    clouds, poses = read_clouds(sim_sequence)
+    NS = 1_000_000_000
+    pub.publish(cloud_to_msg(clouds[0], stamp_ns=100 * NS // 10))
+    wait_for(lambda: rec.run.diagnostics.get("waiting_for_extrinsic") == "1", 60,
+             "the first scan skipped", node)
+    static = g.create_publisher(TFMessage, "/tf_static", QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    B = transform_from_xyz_rpy(B_SENSOR)
+    static.publish(TFMessage(transforms=[transform_stamped_msg(B, 0, "base_link", "velodyne")]))
+    for k in (1, 2, 3):
+        pub.publish(cloud_to_msg(clouds[k], stamp_ns=(100 + k) * NS // 10))
+    wait_for(lambda: len(rec.run.odometry) >= 3, 120, "3 odometry messages", node)
+    odo = rec.run.odometry[103 * NS // 10].msg
+    assert odo.child_frame_id == "base_link"
+    T_gt = B @ invert(poses[1]) @ poses[3] @ invert(B)
+    T = matrix_from_pose(odo.pose.pose)
+    assert np.linalg.norm(T[:3, 3] - T_gt[:3, 3]) < 0.3, (T[:3, 3], T_gt[:3, 3])
+    assert rec.run.diagnostics["extrinsic"] == "from /tf_static"
+    assert node.stop() == 0
+
+
 def test_local_map_keeps_the_last_scans_on_one_grid():
     from integer_ros.ros.visual import LocalMap, registered_cloud
 
@@ -208,6 +306,8 @@ def test_node_frame_parameters_validate():
     assert RegisterNodeConfig().node.publish_tf == "auto"
     with pytest.raises(ConfigError, match="node.publish_tf 'maybe'"):
         from_dict(RegisterNodeConfig, {"node": {"publish_tf": "maybe"}})
+    with pytest.raises(ConfigError, match="extrinsic_from_tf needs node.base_frame"):
+        from_dict(RegisterNodeConfig, {"node": {"extrinsic_from_tf": True}})
     with pytest.raises(ConfigError, match="base_T_sensor needs 6 numbers"):
         from_dict(RegisterNodeConfig, {"node": {"base_T_sensor": [1.0, 2.0, 3.0]}})
     with pytest.raises(ConfigError, match="expected true/false"):

@@ -103,9 +103,61 @@ if AVAILABLE:
         return out
 
 
+    @_pjit
+    def _soft_and_bits(cols: np.ndarray, inv_thr2: float, soft: np.ndarray,
+                       row_bits: np.ndarray) -> None:
+        """Soft compatibility rows and their packed 0/1 bits, row by row in parallel.
+
+        ``cols`` is ``(6, N)``: x, y, z of the source points, then of the target points
+        (structure of arrays, so the column loop vectorises). The distances are direct
+        differences: ``soft`` is exactly symmetric, so the packed rows are the packed
+        columns as well.
+        """
+        n = cols.shape[1]
+        w = row_bits.shape[1]
+        xs, ys, zs, xt, yt, zt = cols[0], cols[1], cols[2], cols[3], cols[4], cols[5]
+        inv = np.float32(inv_thr2)
+        one = np.float32(1.0)
+        zero = np.float32(0.0)
+        for i in numba.prange(n):
+            row = soft[i]
+            ax, ay, az, bx, by, bz = xs[i], ys[i], zs[i], xt[i], yt[i], zt[i]
+            for j in range(n):
+                dx, dy, dz = ax - xs[j], ay - ys[j], az - zs[j]
+                ex, ey, ez = bx - xt[j], by - yt[j], bz - zt[j]
+                d = np.sqrt(dx * dx + dy * dy + dz * dz) - np.sqrt(ex * ex + ey * ey + ez * ez)
+                row[j] = max(one - d * d * inv, zero)
+            out = row_bits[i]
+            for word in range(w):
+                acc = np.uint64(0)
+                stop = min(64, n - word * 64)
+                for b in range(stop):
+                    acc |= np.uint64(row[word * 64 + b] > zero) << np.uint64(b)
+                out[word] = acc
+
+
 def pack_columns_(block: torch.Tensor, col_bits: np.ndarray, r0: int) -> None:
     """Add rows ``r0 .. r0 + len(block)`` of a 0/positive CPU block to the packed columns."""
     _pack_columns(block.numpy(), col_bits, r0)
+
+
+def soft_and_bits(src: torch.Tensor, tgt: torch.Tensor, d_thr: float, soft: torch.Tensor,
+                  col_bits: np.ndarray) -> torch.Tensor:
+    """The soft compatibility ``clamp(1 - d^2 / d_thr^2, 0)`` into ``soft`` and its hard
+    0/1 matrix packed into ``col_bits``, in one compiled pass over the ``(N, N)`` entries.
+
+    Args:
+        src, tgt: ``(N, 3)`` float32 CPU points of the correspondences.
+        d_thr: compatibility threshold (m).
+        soft: ``(N, N) float32`` CPU output.
+        col_bits: ``(N, words(N)) uint64`` output (every word is written).
+
+    Returns:
+        ``soft``.
+    """
+    cols = np.ascontiguousarray(torch.cat([src, tgt], dim=1).T.numpy(), dtype=np.float32)
+    _soft_and_bits(cols, 1.0 / (d_thr * d_thr), soft.numpy(), col_bits)
+    return soft
 
 
 def second_order(rows: torch.Tensor, col_bits: np.ndarray) -> torch.Tensor:
@@ -142,5 +194,7 @@ def warm_up() -> None:
     soft = torch.rand(70, 70)
     col_bits = np.zeros((70, words(70)), np.uint64)
     pack_columns_(soft, col_bits, 0)
+    points = torch.rand(70, 3)
     with threads(1):
+        soft_and_bits(points, points, 0.6, soft, col_bits)
         second_order(soft[:2], col_bits)

@@ -59,14 +59,20 @@ def compatibility(src: torch.Tensor, tgt: torch.Tensor, d_thr: float,
             compatibility ``d < d_thr`` as 0/1, block by block while the soft block is
             still in cache (what :func:`hard_compatibility_` computes afterwards).
         col_bits: optional zeroed ``(N, ceil(N / 64)) uint64`` array (CPU) that receives
-            the hard compatibility packed by columns, block by block
-            (:mod:`integer_ros.registration.sc2pcr.bits`).
+            the hard compatibility packed by columns
+            (:mod:`integer_ros.registration.sc2pcr.bits`). Without ``hard``, on the CPU
+            with numba, the whole matrix is then one compiled pass
+            (:func:`~integer_ros.registration.sc2pcr.bits.soft_and_bits`, direct
+            differences: exactly symmetric, within ~1e-6 of the blocked torch pass).
 
     Returns:
         ``(N, N) float32`` soft compatibility; it is > 0 exactly where ``d < d_thr``.
     """
     n = len(src)
     soft = torch.empty(n, n, dtype=torch.float32, device=src.device) if out is None else out
+    if col_bits is not None and hard is None and src.device.type == "cpu" and bits.AVAILABLE:
+        with bits.threads(torch.get_num_threads()):
+            return bits.soft_and_bits(src.float(), tgt.float(), d_thr, soft, col_bits)
     src_l, src_r = _augmented(src)  # (N, 5) x2
     tgt_l, tgt_r = _augmented(tgt)
     one = torch.ones((), device=src.device)
