@@ -66,6 +66,7 @@
       qos: auto                 # reliable while every input publisher is; else best effort
       reliable_depth: 100
       queue_size: 2
+      pipeline: false    # true: describe the next scan while this one registers (2 cores)
       odom_frame: odom
       sensor_frame: ''
       base_frame: ''            # e.g. base_link; '': the odometry is of the sensor frame

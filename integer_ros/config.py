@@ -416,6 +416,9 @@ class RegisterNodeSection:
     qos: str = "auto"
     reliable_depth: int = 100  # history depth of the reliable profile (evaluation)
     queue_size: int = 2  # scans waiting for the worker; when full the OLDEST is dropped
+    # sequential mode: describe scan t+1 in a second thread while scan t registers (one
+    # torch thread each: two cores busy); poses still go out in order
+    pipeline: bool = False
     odom_frame: str = "odom"
     sensor_frame: str = ""  # "": the scan's header.frame_id
     # the body frame the odometry and TF are of (REP 105); "": the sensor frame itself

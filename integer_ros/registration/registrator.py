@@ -127,6 +127,15 @@ class Registrator:
             else:
                 self.load_weights(path)
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's disk cache) the compiled kernels now, so that a
+        long-running caller's first scan does not pay for it (seconds on a new machine)."""
+        from integer_ros.model.sparse import kernels
+        from integer_ros.registration.sc2pcr import bits
+
+        kernels.warm_up()
+        bits.warm_up()
+
     # ------------------------------------------------------------------ weights
     def load_weights(self, path: str | Path) -> str:
         """Validate a checkpoint and swap it in; on any error the current model stays.

@@ -9,6 +9,7 @@ Topics, parameters, frames, QoS and services: docs/ROS_INTERFACE.md.
 
 from __future__ import annotations
 
+import queue
 import sys
 import threading
 import time
@@ -133,6 +134,7 @@ class RegisterNode(LoopNode, Node):
         if self._static is not None:
             self.frames = None  # until /tf_static gives base_frame <- sensor frame
         self.registrator = Registrator(self.cfg)
+        self.registrator.warm_up()  # the numba kernels, before the first scan
         self.queue: DropOldestQueue = DropOldestQueue(n.queue_size)
         self.tracker = OdometryTracker(KeyframePolicy(n.keyframe_distance, n.keyframe_time))
         self.pairer = StampPairer(round(n.pair_slop * 1e9))
@@ -187,6 +189,14 @@ class RegisterNode(LoopNode, Node):
         refuse_unused_qos_overrides(self)  # ConfigError: main() prints it and exits 2
 
         self._stop = threading.Event()
+        # node.pipeline: scans described by a second thread wait here (one at a time, so
+        # the describe thread blocks and only the input queue ever drops)
+        self._described: queue.Queue = queue.Queue(maxsize=1)
+        self._describer = None
+        if n.pipeline and n.mode == "sequential":
+            self._describer = threading.Thread(target=self._describe_loop,
+                                               name="register-describe", daemon=True)
+            self._describer.start()
         self._start_worker(worker_thread, "register-worker")
         self.get_logger().info(
             f"mode {n.mode}, method {self.registrator.method}"
@@ -352,11 +362,19 @@ class RegisterNode(LoopNode, Node):
     def _work(self) -> None:
         self._handled = 0
         while not self._stop.is_set():
-            item = self.queue.get(timeout=0.2)
+            if self._describer is not None:
+                try:
+                    item = self._described.get(timeout=0.2)  # (scan, features), in order
+                except queue.Empty:
+                    continue
+            else:
+                item = self.queue.get(timeout=0.2)
             if item is None:
                 continue
             try:
-                if isinstance(item, Scan):
+                if self._describer is not None:
+                    self._track(*item)
+                elif isinstance(item, Scan):
                     self._process_scan(item)
                 else:
                     self._process_pair(*item)
@@ -369,6 +387,31 @@ class RegisterNode(LoopNode, Node):
             self._handled += 1
             if self._handled % TRIM_EVERY == 0:
                 trim_heap()
+
+    def _describe_loop(self) -> None:
+        """node.pipeline: the first half of :meth:`_process_scan` for the next scans,
+        handed to the worker in arrival order."""
+        while not self._stop.is_set():
+            scan = self.queue.get(timeout=0.2)
+            if scan is None:
+                continue
+            try:
+                feats = self._prepare(scan)
+            except Exception as err:  # noqa: BLE001 - one bad scan must not stop the node
+                if not self.context.ok():
+                    return
+                self._count("worker_errors")
+                self.get_logger().error(f"describing failed with {type(err).__name__}: {err}",
+                                        throttle_duration_sec=LOG_THROTTLE_S)
+                continue
+            if feats is None:
+                continue
+            while not self._stop.is_set():
+                try:
+                    self._described.put((scan, feats), timeout=0.2)
+                    break
+                except queue.Full:
+                    continue
 
     def _stage(self, scan: Scan, name: str, ms: float) -> None:
         scan.timing_ms[name] = scan.timing_ms.get(name, 0.0) + ms
@@ -427,13 +470,20 @@ class RegisterNode(LoopNode, Node):
         except ValueError as err:
             self._bad_message(f"not deskewed: {err}")
 
-    def _process_scan(self, scan: Scan) -> None:
+    def _prepare(self, scan: Scan):
+        """Extrinsic check, deskew and description; None: the scan is skipped."""
         if not self._extrinsic_ready(scan):
-            return
+            return None
         self._deskew(scan)
-        feats = self._describe(scan)
-        if feats is None:
-            return
+        return self._describe(scan)
+
+    def _process_scan(self, scan: Scan) -> None:
+        feats = self._prepare(scan)
+        if feats is not None:
+            self._track(scan, feats)
+
+    def _track(self, scan: Scan, feats) -> None:
+        """Register a described scan to the keyframe, chain it, publish."""
         with self._state_lock:
             kf = self.tracker.keyframe
             if kf is None:
@@ -655,6 +705,8 @@ class RegisterNode(LoopNode, Node):
     def destroy_node(self) -> None:
         self.queue.close()
         self._join_worker(timeout=30.0)
+        if self._describer is not None:
+            self._describer.join(timeout=30.0)
         super().destroy_node()
 
 

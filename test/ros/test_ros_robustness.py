@@ -31,14 +31,19 @@ def _bad_messages(clouds):
     return [empty, nan_only, no_z, truncated, int_xyz, too_close]
 
 
-def test_bad_messages_and_a_burst_leave_the_node_running(sim_sequence, graph, start_node):
+@pytest.mark.parametrize("pipeline", [False, True], ids=["serial", "pipelined"])
+def test_bad_messages_and_a_burst_leave_the_node_running(sim_sequence, graph, start_node,
+                                                         pipeline):
+    """Also with node.pipeline: only the input queue drops (the oldest), every other scan
+    of the burst is answered."""
     from sensor_msgs.msg import PointCloud2
 
     clouds, _ = read_clouds(sim_sequence)
     # reliable input, so that DDS delivers every message and the counts are exact; a
     # small work queue (the sensor_data default is exercised in test_ros_control.py)
     node = start_node(merge(FAST, {"node": {"qos": "reliable", "queue_size": 2,
-                                            "diagnostics_period": 0.5}}))
+                                            "diagnostics_period": 0.5,
+                                            "pipeline": pipeline}}))
     pub = graph.node.create_publisher(PointCloud2, "/points", reliable())
     rec = Recorder(graph.node, lockstep=False, probe=False)
     wait_ready(node, rec, [pub])

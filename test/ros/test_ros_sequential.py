@@ -23,9 +23,13 @@ pytestmark = pytest.mark.ros
 DRIFT_M = 2.0
 
 
+@pytest.mark.parametrize("pipeline", [False, True], ids=["serial", "pipelined"])
 def test_replayed_bag_gives_relative_poses_and_odometry_matching_ground_truth(
-        sim_bag, ground_truth, graph, start_node, ros_env, tmp_path):
-    params = merge(FAST, {"node": {"qos": "reliable", "queue_size": 50}, "use_sim_time": True})
+        sim_bag, ground_truth, graph, start_node, ros_env, tmp_path, pipeline):
+    """node.pipeline describes the next scan in a second thread: the same poses, and the
+    odometry still chains them in stamp order (a scan registered out of turn breaks it)."""
+    params = merge(FAST, {"node": {"qos": "reliable", "queue_size": 50, "pipeline": pipeline},
+                          "use_sim_time": True})
     node = start_node(params)
     from nav_msgs.msg import Path
 

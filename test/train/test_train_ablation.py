@@ -48,6 +48,7 @@ def test_ablate_trains_scores_and_tabulates(tmp_path, capsys):
     assert "w/o FGC" in printed and "tIR@1st" in printed
     data = json.loads((out / "table3.json").read_text())
     assert [r["variant"] for r in data["rows"]] == ["full", "no_fgc"]
+    labelled = 0
     for r in data["rows"]:
         assert (out / r["variant"] / "student.pt").is_file()
         # the table's tIR is the log's: the mean over the head of stage 2 (1 of 2 steps)
@@ -59,9 +60,13 @@ def test_ablate_trains_scores_and_tabulates(tmp_path, capsys):
         tir = r["tir_first"]
         if tirs:
             assert tir == pytest.approx(sum(tirs) / len(tirs)), (tir, tirs)
+            labelled += 1
         else:
             assert tir != tir, tir
         assert r["summary"]["pairs"] > 0
+    # the STI teacher labels the first pair of both variants (FGC on or off): a tIR that
+    # is never computed, or labels that never come, cannot pass as a NaN column
+    assert labelled == 2, data["rows"]
     assert set(VARIANTS) >= {"full", "no_abcont", "no_pbsa", "no_fgc", "no_mds", "no_sti"}
 
 
