@@ -55,7 +55,9 @@ adapt:
       steps: 4000
       optim:
         name: adam
-        lr: 0.001
+        # from trained weights: at 0.001 every interval on the real wide-FOV scans of
+        # docs/ADAPTATION.md lost half the probe score in 20 steps and was rolled back
+        lr: 0.0003
         final_lr_ratio: 0.1
         momentum: 0.8
         weight_decay: 0.0001

@@ -100,7 +100,8 @@ def convert_kitti(seq_dir: str | Path, out_bag: str | Path, force: bool = False,
                   progress: bool = False, start_time_ns: int = DEFAULT_START_NS,
                   points_topic: str = "/points", pose_topic: str = "/gt/pose",
                   frame_id: str = "velodyne", stride: int = 1, max_frames: int | None = None,
-                  poses_path: str | Path | None = None, voxel: float = 0.0) -> ConvertSummary:
+                  poses_path: str | Path | None = None, voxel: float = 0.0,
+                  first: int = 0) -> ConvertSummary:
     """Write a KITTI sequence as a rosbag2 folder with MCAP storage.
 
     ``points_topic`` carries PointCloud2 (x, y, z, intensity float32, height 1, dense)
@@ -123,6 +124,8 @@ def convert_kitti(seq_dir: str | Path, out_bag: str | Path, force: bool = False,
         poses_path: camera poses when they are not ``seq_dir/poses.txt``.
         voxel: when > 0, keep one real point per voxel of this size (m) to make small
             bags (the learned path voxelises at 0.3 m anyway).
+        first: the first scan written (e.g. a held-out tail of a sequence); the stamps
+            keep the sequence's times.
 
     Raises:
         DatasetError: the sequence folder is inconsistent.
@@ -131,7 +134,9 @@ def convert_kitti(seq_dir: str | Path, out_bag: str | Path, force: bool = False,
     out = Path(out_bag)
     _check_convert_args(out, force, stride, max_frames, start_time_ns, (points_topic, pose_topic))
     seq = open_sequence(seq_dir, poses_path)
-    frames = list(range(0, len(seq), stride))[:max_frames]
+    if not 0 <= first < len(seq):
+        raise BagError(f"first scan {first}: the sequence has scans 0..{len(seq) - 1}")
+    frames = list(range(first, len(seq), stride))[:max_frames]
     stamps = [start_time_ns + round(seq.times[i] * 1e9) for i in frames]
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))

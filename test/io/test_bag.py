@@ -76,6 +76,17 @@ def test_refuses_overwrite_and_force_replaces(converted, kitti_sequence, tmp_pat
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bag", "seq"]
 
 
+def test_first_writes_the_tail_with_the_sequences_stamps(converted, tmp_path):
+    truth, _ = converted
+    tail = bag.convert_kitti(truth, tmp_path / "tail", first=4)
+    assert tail.counts == {"/points": 2, "/gt/pose": 2}
+    stamps, _ = bag.read_gt_poses(tail.bag)
+    np.testing.assert_array_equal(stamps, bag.DEFAULT_START_NS + np.round(truth.times[[4, 5]]
+                                                                          * 1e9).astype(int))
+    with pytest.raises(BagError, match="first scan 6: the sequence has scans 0..5"):
+        bag.convert_kitti(truth, tmp_path / "none", first=6)
+
+
 def test_force_never_replaces_something_that_is_not_a_bag(kitti_sequence, tmp_path):
     truth = kitti_sequence(n_frames=2, n_points=10)
     precious = tmp_path / "precious"

@@ -25,6 +25,7 @@ from integer_ros.train.config import (
     LogConfig,
     MDSConfig,
     MotionGateConfig,
+    OptimConfig,
     PairsConfig,
     PBSAConfig,
     RegLossConfig,
@@ -187,7 +188,10 @@ class AdaptNodeConfig:
     matching: MatchingConfig = field(default_factory=MatchingConfig)
     sc2pcr: SC2PCRConfig = field(default_factory=SC2PCRConfig)
     pairs: PairsConfig = field(default_factory=lambda: PairsConfig(gap_sampling="uniform"))
-    teacher_student: TeacherStudentConfig = field(default_factory=TeacherStudentConfig)
+    # lr 3e-4, not the offline 1e-3: from trained weights, 1e-3 rolled back every interval
+    # on the real wide-FOV scans of docs/ADAPTATION.md (half the probe score in 20 steps)
+    teacher_student: TeacherStudentConfig = field(default_factory=lambda: TeacherStudentConfig(
+        optim=OptimConfig(lr=3e-4)))
     loss: RegLossConfig = field(default_factory=RegLossConfig)
     fgc: FGCConfig = field(default_factory=FGCConfig)
     pbsa: PBSAConfig = field(default_factory=PBSAConfig)
