@@ -57,3 +57,43 @@ def kind_for_publishers(infos) -> str:
 
 def has_overrides(overrides: dict, topic: str) -> bool:
     return any(k.startswith(f"qos_overrides.{topic}.subscription.") for k in overrides)
+
+
+# A writer on Fast DDS defaults (no profile) delivers no best-effort sample above its
+# 512 KiB shared-memory segment to a reader on the same host, whatever the reader's
+# profile: measured with clouds of 0.48 MB (5 of 5 arrive) and 0.96 / 2.0 MB (0 of 5), for
+# readers without a profile, with config/fastdds_shm.xml, with UDP only and a 4 MiB
+# receive buffer; with the profile on the writer's side 5 of 5 (docs/ROS_INTERFACE.md).
+SILENT_HINT = ("{topic}: {n} best-effort publisher(s) matched, but no cloud for {s:.0f} s. "
+               "If they publish: a driver on Fast DDS defaults cannot deliver best-effort "
+               "clouds above ~512 KB; make the driver's publisher reliable, or start the "
+               "driver with FASTRTPS_DEFAULT_PROFILES_FILE="
+               "<share>/integer_ros/config/fastdds_shm.xml")
+
+
+class SilenceWatch:
+    """Says when best-effort publishers are matched and still nothing arrives.
+
+    :meth:`update` is called periodically with the number of matched best-effort
+    publishers and the running count of received clouds; it returns True once per
+    silent stretch of ``after_s`` seconds (a cloud, or no such publisher, ends it).
+    """
+
+    def __init__(self, after_s: float):
+        self.after_s = after_s
+        self.silent = False
+        self._since: float | None = None
+        self._count = -1
+
+    def update(self, now_s: float, best_effort_publishers: int, received: int) -> bool:
+        if best_effort_publishers == 0 or received != self._count:
+            self._count = received
+            self._since = now_s if best_effort_publishers else None
+            self.silent = False
+            return False
+        if self._since is None:
+            self._since = now_s
+        if not self.silent and now_s - self._since >= self.after_s:
+            self.silent = True
+            return True
+        return False

@@ -111,6 +111,7 @@ TF_STATIC_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,  # tf2's 
 TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,  # tf2's own /tf profile
                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 QOS_CHECK_S = 1.0  # node.qos auto: how often the publishers of the input are looked at
+SILENT_INPUT_S = 10.0  # best-effort publishers matched and no cloud this long: say why
 TF_MISSING = ("off: tf2_msgs cannot be imported (install ros-jazzy-tf2-msgs; "
               "node.publish_tf auto)")
 
@@ -184,8 +185,9 @@ class RegisterNode(LoopNode, Node):
                                      WEIGHTS_QOS, callback_group=control)
         self.create_timer(n.diagnostics_period, self._publish_diagnostics,
                           callback_group=control)
-        if n.qos == "auto":
-            self.create_timer(QOS_CHECK_S, self._follow_publishers, callback_group=inputs)
+        self._silence = qos_rules.SilenceWatch(SILENT_INPUT_S)
+        self._input_hint = ""
+        self.create_timer(QOS_CHECK_S, self._check_inputs, callback_group=inputs)
         refuse_unused_qos_overrides(self)  # ConfigError: main() prints it and exits 2
 
         self._stop = threading.Event()
@@ -289,6 +291,23 @@ class RegisterNode(LoopNode, Node):
             event_callbacks=(SubscriptionEventCallbacks(use_default_callbacks=False)
                              if switching else None))
         self._inputs[topic] = [sub, "overridden" if fixed else kind, callback, name]
+
+    def _check_inputs(self) -> None:
+        """node.qos auto: follow the publishers; any QoS: say why nothing arrives."""
+        if self.cfg.node.qos == "auto":
+            self._follow_publishers()
+        names, best_effort = [], 0
+        for _, _, _, name in list(self._inputs.values()):
+            n = sum(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                    for i in self.get_publishers_info_by_topic(name))
+            best_effort += n
+            names += [name] if n else []
+        if self._silence.update(time.monotonic(), best_effort, self.counts["scans_received"]):
+            self._input_hint = qos_rules.SILENT_HINT.format(topic=", ".join(names),
+                                                            n=best_effort, s=SILENT_INPUT_S)
+            self.get_logger().warning(self._input_hint)
+        elif not self._silence.silent:
+            self._input_hint = ""
 
     def _follow_publishers(self) -> None:
         """node.qos auto: reliable while every publisher of the input is reliable."""
@@ -650,6 +669,9 @@ class RegisterNode(LoopNode, Node):
         if res is not None and not res.converged:
             level = DiagnosticStatus.WARN
             parts.append(f"last pair not converged ({res.num_inliers} inliers)")
+        if self._input_hint:
+            level = DiagnosticStatus.WARN
+            parts.append("best-effort publisher matched, no clouds arrive (input_hint)")
         if period["dropped"]:
             level = DiagnosticStatus.WARN
             parts.append(f"falling behind: {period['dropped']} scans dropped")
@@ -682,7 +704,7 @@ class RegisterNode(LoopNode, Node):
             "redescribed_scans": c["redescribed"], "worker_errors": c["worker_errors"],
             "input_qos": ", ".join(f"{name} {kind}"
                                    for _, kind, _, name in self._inputs.values()),
-            "input_qos_switches": c["input_qos_switches"],
+            "input_qos_switches": c["input_qos_switches"], "input_hint": self._input_hint,
             "odometry_frame": self.cfg.node.base_frame or "sensor frame",
             "tf": self._tf_state(), "deskewed_scans": c["deskewed"],
             "extrinsic": self._extrinsic_state(),

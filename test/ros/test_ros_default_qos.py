@@ -61,6 +61,38 @@ def test_a_driver_without_the_profile_reaches_the_node(start_node, graph, ros_en
     assert node.stop() == 0
 
 
+def test_big_best_effort_clouds_from_a_default_driver_arrive_or_the_node_says_why(
+        start_node, graph, ros_env):
+    """2 MB best-effort clouds from a driver on Fast DDS defaults: its 512 KiB segment
+    loses them whatever the reader does (0 of 5 measured at idle, docs/ROS_INTERFACE.md
+    "QoS"); the node must not stay silent: a WARN line and ``input_hint`` name the fix."""
+    count = 14  # 4 s settle + 14 s of clouds: longer than the node's 10 s silence window
+    node = start_node(merge(CHEAP, {}))
+    rec = Recorder(graph.node, lockstep=False, probe=False)
+    wait_ready(node, rec)
+    driver = _driver(ros_env, "best_effort", count, 125_000)
+    hinted = []
+
+    def arrived_or_hinted() -> bool:
+        hint = rec.run.diagnostics.get("input_hint", "")
+        if "no cloud for 10 s" in hint:
+            hinted.append(hint)
+        return _received(rec) >= count or bool(hinted)
+
+    try:
+        wait_for(arrived_or_hinted, 60 + 2 * count, "every cloud, or the input hint", node)
+    finally:
+        out, _ = driver.communicate(timeout=180)
+    assert driver.returncode == 0, out
+    received = _received(rec)
+    print(f"{received} of {count} clouds arrived; hint: {hinted[:1]}")
+    if received < count:  # lost in transport: said in diagnostics and once in the log
+        assert hinted and "make the driver's publisher reliable" in hinted[0]
+        log = node.log_path.read_text(errors="replace").splitlines()
+        assert len([ln for ln in log if "best-effort publisher(s) matched" in ln]) == 1
+    assert node.stop() == 0
+
+
 def test_auto_follows_publishers_that_come_and_go(start_node, graph):
     """Reliable and best-effort publishers in turn: the node re-subscribes each time and
     keeps running (the executor's threads never see a half-destroyed subscription)."""

@@ -232,3 +232,19 @@ def test_pure_modules_and_the_ros_verbs_import_without_rclpy():
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "ok"
+
+
+def test_silence_watch_fires_once_per_silent_stretch():
+    pytest.importorskip("rclpy")
+    from integer_ros.ros.input_qos import SilenceWatch
+
+    w = SilenceWatch(10.0)
+    assert not w.update(0.0, 0, 0) and not w.update(50.0, 0, 0)  # no best-effort publisher
+    assert not w.update(51.0, 1, 0)  # matched now: the stretch starts here
+    assert not w.update(60.0, 1, 0)
+    assert w.update(61.0, 1, 0) and w.silent  # 10 s of nothing
+    assert not w.update(70.0, 1, 0) and w.silent  # said once
+    assert not w.update(71.0, 1, 1) and not w.silent  # a cloud ends the stretch
+    assert not w.update(80.0, 1, 1)
+    assert w.update(81.5, 1, 1)  # silent again for 10 s
+    assert not w.update(82.0, 0, 1) and not w.silent  # the publisher left
