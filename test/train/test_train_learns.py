@@ -1,10 +1,10 @@
-"""Training improves what it should: a fixed pair, oracle labels, a few dozen steps.
+"""Training improves what it should: a fixed pair, oracle labels, 200 steps.
 
 The oracle teacher (test_train_smoke.Oracle, features of each voxel's world position)
 gives true pseudo-labels, so the student's loss on the pair's true correspondences and its
 feature-match inlier ratio must both get better; a sign error in a loss, a detached
 gradient or an optimizer that never steps leaves them where they start.  The margins come
-from the spread over seeds 0-5 (the module docstring of each test says what was seen).
+from the spread over seeds (the docstring of each test says what was seen).
 """
 
 import copy
@@ -14,9 +14,11 @@ import pytest
 import torch
 from test_train_smoke import Oracle, smoke_config, write_sequence
 
-STEPS = 30
+STEPS = 200
 PAIR = (0, 2)  # 2 m apart
-MARGIN = 0.05  # loss drop required (drops over seeds 0-5: 0.09-0.28)
+LR = 0.005  # at the smoke config's 0.001 the pooled inlier ratio is still at chance after 60
+MARGIN = 0.2  # loss drop required (drops over seeds 0-3: 0.40-0.71)
+RATIO_MARGIN = 0.01  # pooled inlier ratio gain required (gains over seeds 0-3: 0.020-0.045)
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +28,8 @@ def setup(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("learns")
     seq = write_sequence(tmp / "00")
     cfg = smoke_config(tmp, [seq], ["fgc.num_samples=600", "fgc.num_labels=256",
-                                    f"teacher_student.steps={STEPS}"])
+                                    f"teacher_student.steps={STEPS}",
+                                    f"teacher_student.optim.lr={LR}"])
     store = open_stores(cfg.frames, cfg.data.min_range, cfg.data.max_range)[0]
     return cfg, store
 
@@ -42,7 +45,7 @@ def pair_scores(model, cfg, store) -> tuple[float, float]:
     among the features of those ``POOL`` partners (random features: ~1 / POOL) and counts
     the matches within the tIR threshold of the true pose.  Over all ~3000 target
     keypoints a few dozen steps of the smoke network stay at chance level (0.1-0.7 %),
-    while the pooled ratio moves clearly."""
+    while the pooled ratio moves measurably within 200 steps."""
     from integer_ros.model.backbone import extract_features
     from integer_ros.registration.matching import match_features, sample_indices
     from integer_ros.registration.preprocess import prepare_points
@@ -90,22 +93,23 @@ def oracle_training(cfg, store, seed: int, steps: int = STEPS, monkeypatch=None)
 
 
 @pytest.mark.slow
-def test_oracle_labels_lower_the_registration_loss_on_the_pair(setup, monkeypatch,
-                                                              one_torch_thread):
-    """30 steps lower the pair's true-correspondence loss by >= MARGIN.
+def test_oracle_labels_lower_the_loss_and_raise_the_inlier_ratio_on_the_pair(
+        setup, monkeypatch, one_torch_thread):
+    """200 steps (lr 0.005) lower the pair's true-correspondence loss by >= MARGIN and
+    raise its pooled feature-match inlier ratio by >= RATIO_MARGIN.
 
-    Seeds 0-5 (this config, `pair_scores`): 1.814 -> 1.569, 1.653 -> 1.564,
-    1.658 -> 1.557, 1.915 -> 1.636, 1.838 -> 1.588, 1.654 -> 1.561: drops 0.09-0.28, so
-    MARGIN = 0.05 holds for every seed with room; a loss of the wrong sign raises it."""
+    Seeds 0-3 (this config, `pair_scores`): loss 1.814 -> 1.244, 1.653 -> 1.185,
+    1.658 -> 1.254, 1.915 -> 1.209 (drops 0.40-0.71); pooled inlier ratio 0.020 -> 0.040,
+    0.020 -> 0.055, 0.025 -> 0.045, 0.005 -> 0.050 (gains 0.020-0.045, chance 0.005). A
+    loss of the wrong sign raises the loss and leaves the ratio at chance."""
     cfg, store = setup
     initial, student, stats = oracle_training(cfg, store, seed=0, monkeypatch=monkeypatch)
     assert all(s.tir > 0.8 and s.num_labels > 0 for s in stats)  # the labels are true
     loss0, ratio0 = pair_scores(initial, cfg, store)
     loss1, ratio1 = pair_scores(student, cfg, store)
-    assert loss1 < loss0 - MARGIN, (loss0, loss1)
-    # the pooled inlier ratio at 30 steps stays near chance on this network (seeds 0-5:
-    # 0.5-4 % before and after), so it is reported, not asserted
     print(f"loss {loss0:.3f} -> {loss1:.3f}, pooled inlier ratio {ratio0:.3f} -> {ratio1:.3f}")
+    assert loss1 < loss0 - MARGIN, (loss0, loss1)
+    assert ratio1 > ratio0 + RATIO_MARGIN, (ratio0, ratio1)
 
 
 def test_one_step_moves_the_teacher_by_the_unpatched_ema(setup, one_torch_thread):
