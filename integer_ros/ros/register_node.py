@@ -9,6 +9,7 @@ Topics, parameters, frames, QoS and services: docs/ROS_INTERFACE.md.
 
 from __future__ import annotations
 
+import os
 import queue
 import sys
 import threading
@@ -732,8 +733,17 @@ class RegisterNode(LoopNode, Node):
         super().destroy_node()
 
 
+# Idle OpenMP threads sleep instead of spinning (set before torch loads; the user's value
+# wins): spinning teams of torch and numba took the CPU the other stage, the executor and
+# DDS needed. Measured on 2 cores, 6 KITTI scans, one torch thread per stage: described
+# and registered in turn 2.86 s, with describe of the next scan in a second thread 2.90 s
+# (5.6 s of CPU) spinning, 2.67 s and 1.99 s passive.
+OMP_WAIT_POLICY = "PASSIVE"
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script ``register``: init / spin / destroy_node / shutdown."""
+    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
     return run_node(RegisterNode, NODE_NAME, args, main_loop=True)
 
 
