@@ -3,7 +3,7 @@
 import json
 
 import pytest
-from test_train_smoke import SMOKE, write_sequence
+from test_train_smoke import ROOT, SMOKE, write_sequence
 
 from integer_ros.cli.main import main
 from integer_ros.train.ablation import VARIANTS, first_tir, variant_overrides
@@ -25,20 +25,21 @@ def test_variant_overrides_switch_exactly_one_component(tmp_path):
 
 
 def test_ablate_trains_scores_and_tabulates(tmp_path, capsys):
-    from test_train_smoke import smoke_config
 
     from integer_ros.io.bag import convert_kitti
     from integer_ros.train.logs import read_log
-    from integer_ros.train.trainer import train
 
     seq = write_sequence(tmp_path / "seq" / "00", n_frames=10)
     bag = tmp_path / "bag"
     convert_kitti(seq, bag)
-    teacher = train(smoke_config(tmp_path, [seq], ["teacher_student.steps=0"]),
-                    tmp_path / "sti").teacher_sti
+    # the shipped weights as the shared teacher (the smoke config at their widths): a
+    # teacher that labels the first pairs, so the table's tIR column is a number to check
+    teacher = ROOT / "integer_ros" / "weights" / "student_kitti.pt"
     out = tmp_path / "ablate"
     common = ["--set", f"frames.sources=['{seq}']", "--set",
-              f"frames.cache_dir={tmp_path / 'cache'}"]
+              f"frames.cache_dir={tmp_path / 'cache'}", "--set", "model.channels=[32,48,64,96]",
+              "--set", "model.tr_channels=[48,48,48,64]", "--set", "model.out_channels=32",
+              "--set", "data.max_points=30000", "--set", "fgc.num_samples=1000"]
     rc = main(["ablate", "--config", str(SMOKE), "--teacher", str(teacher), "--steps", "2",
                "--variants", "full,no_fgc", "--out", str(out), "--jobs", "2", *common,
                "--eval", str(bag), "--max-pairs-per-bin", "1", "--eval-set",
@@ -64,8 +65,8 @@ def test_ablate_trains_scores_and_tabulates(tmp_path, capsys):
         else:
             assert tir != tir, tir
         assert r["summary"]["pairs"] > 0
-    # the STI teacher labels the first pair of both variants (FGC on or off): a tIR that
-    # is never computed, or labels that never come, cannot pass as a NaN column
+    # the teacher labels the first pair of both variants (FGC on or off): a tIR that is
+    # never computed, or labels that never come, cannot pass as a NaN column
     assert labelled == 2, data["rows"]
     assert set(VARIANTS) >= {"full", "no_abcont", "no_pbsa", "no_fgc", "no_mds", "no_sti"}
 
