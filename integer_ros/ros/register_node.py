@@ -125,6 +125,12 @@ class RegisterNode(LoopNode, Node):
         main thread, where torch's kernels run at full speed: ros/spin.py)."""
         super().__init__(NODE_NAME, **kwargs)
         self.cfg = declare_config(self)  # ConfigError: main() prints it and exits 2
+        if self.cfg.node.pipeline:
+            # before torch loads (the user's value wins): idle OpenMP threads sleep. Two
+            # stages' spinning teams cancel the overlap (2 cores, 6 KITTI scans, one torch
+            # thread each: in turn 2.86 s, overlapped 2.90 s spinning / 1.99 s passive),
+            # while one stage at 2 threads is ~45 % slower passive (docs/RESULTS.md)
+            os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         from integer_ros.registration.registrator import (
             Registrator,  # torch/open3d: after the parameters passed
         )
@@ -733,17 +739,8 @@ class RegisterNode(LoopNode, Node):
         super().destroy_node()
 
 
-# Idle OpenMP threads sleep instead of spinning (set before torch loads; the user's value
-# wins): spinning teams of torch and numba took the CPU the other stage, the executor and
-# DDS needed. Measured on 2 cores, 6 KITTI scans, one torch thread per stage: described
-# and registered in turn 2.86 s, with describe of the next scan in a second thread 2.90 s
-# (5.6 s of CPU) spinning, 2.67 s and 1.99 s passive.
-OMP_WAIT_POLICY = "PASSIVE"
-
-
 def main(args: list[str] | None = None) -> int:
     """Console script ``register``: init / spin / destroy_node / shutdown."""
-    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
     return run_node(RegisterNode, NODE_NAME, args, main_loop=True)
 
 
