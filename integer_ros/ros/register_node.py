@@ -301,14 +301,15 @@ class RegisterNode(LoopNode, Node):
 
     def _check_inputs(self) -> None:
         """node.qos auto: follow the publishers; any QoS: say why nothing arrives."""
+        infos = {topic: self.get_publishers_info_by_topic(entry[3])
+                 for topic, entry in list(self._inputs.items())}
         if self.cfg.node.qos == "auto":
-            self._follow_publishers()
+            self._follow_publishers(infos)
         names, best_effort = [], 0
-        for _, _, _, name in list(self._inputs.values()):
-            n = sum(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-                    for i in self.get_publishers_info_by_topic(name))
+        for topic, found in infos.items():
+            n = sum(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in found)
             best_effort += n
-            names += [name] if n else []
+            names += [self._inputs[topic][3]] if n else []
         if self._silence.update(time.monotonic(), best_effort, self.counts["scans_received"]):
             self._input_hint = qos_rules.SILENT_HINT.format(topic=", ".join(names),
                                                             n=best_effort, s=SILENT_INPUT_S)
@@ -316,12 +317,13 @@ class RegisterNode(LoopNode, Node):
         elif not self._silence.silent:
             self._input_hint = ""
 
-    def _follow_publishers(self) -> None:
-        """node.qos auto: reliable while every publisher of the input is reliable."""
+    def _follow_publishers(self, infos: dict) -> None:
+        """node.qos auto: reliable while every publisher of the input is reliable
+        (``infos``: topic -> its publishers, as just looked up)."""
         for topic, (_, kind, callback, name) in list(self._inputs.items()):
-            if kind == "overridden":
+            if kind == "overridden" or topic not in infos:
                 continue
-            want = qos_rules.kind_for_publishers(self.get_publishers_info_by_topic(name))
+            want = qos_rules.kind_for_publishers(infos[topic])
             if want != kind:
                 self._subscribe_input(topic, callback, want)
                 self._count("input_qos_switches")
@@ -388,31 +390,41 @@ class RegisterNode(LoopNode, Node):
     def _work(self) -> None:
         self._handled = 0
         while not self._stop.is_set():
-            if self._describer is not None:
-                try:
-                    item = self._described.get(timeout=0.2)  # (scan, features), in order
-                except queue.Empty:
-                    continue
-            else:
-                item = self.queue.get(timeout=0.2)
+            item = self._next_item()
             if item is None:
                 continue
             try:
                 if self._describer is not None:
-                    self._track(*item)
+                    self._track(*item)  # (scan, features), in arrival order
                 elif isinstance(item, Scan):
                     self._process_scan(item)
                 else:
                     self._process_pair(*item)
             except Exception as err:  # noqa: BLE001 - one bad scan must not stop the node
-                if not self.context.ok():
-                    return  # shutting down mid-scan: the publishers went away, not an error
-                self._count("worker_errors")
-                self.get_logger().error(f"registration failed with {type(err).__name__}: {err}",
-                                        throttle_duration_sec=LOG_THROTTLE_S)
+                if self._stopping_after(err, "registration"):
+                    return
             self._handled += 1
             if self._handled % TRIM_EVERY == 0:
                 trim_heap()
+
+    def _next_item(self):
+        """The worker's next item: a described scan with node.pipeline, else the queue's."""
+        if self._describer is None:
+            return self.queue.get(timeout=0.2)
+        try:
+            return self._described.get(timeout=0.2)
+        except queue.Empty:
+            return None
+
+    def _stopping_after(self, err: Exception, stage: str) -> bool:
+        """Count and log a failed scan; True when the node is shutting down instead (the
+        publishers went away mid-scan: not an error)."""
+        if not self.context.ok():
+            return True
+        self._count("worker_errors")
+        self.get_logger().error(f"{stage} failed with {type(err).__name__}: {err}",
+                                throttle_duration_sec=LOG_THROTTLE_S)
+        return False
 
     def _describe_loop(self) -> None:
         """node.pipeline: the first half of :meth:`_process_scan` for the next scans,
@@ -424,11 +436,8 @@ class RegisterNode(LoopNode, Node):
             try:
                 feats = self._prepare(scan)
             except Exception as err:  # noqa: BLE001 - one bad scan must not stop the node
-                if not self.context.ok():
+                if self._stopping_after(err, "describing"):
                     return
-                self._count("worker_errors")
-                self.get_logger().error(f"describing failed with {type(err).__name__}: {err}",
-                                        throttle_duration_sec=LOG_THROTTLE_S)
                 continue
             if feats is None:
                 continue

@@ -78,17 +78,10 @@ def test_transforms_of_a_tf_message():
 
 
 def test_extrinsic_from_tf_without_tf2_msgs_is_a_config_error(ros_env):
-    import subprocess
-    import sys
 
     if _tf2_msgs_available():
         pytest.skip("tf2_msgs is installed: node.extrinsic_from_tf is valid here")
-    proc = subprocess.run([sys.executable, "-m", "integer_ros", "register", "--ros-args",
-                           "-p", "node.extrinsic_from_tf:=true", "-p",
-                           "node.base_frame:=base_link"], env=ros_env,
-                          capture_output=True, text=True, timeout=180)
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("register:")]
+    proc, lines = _refused(ros_env, "node.extrinsic_from_tf:=true", "node.base_frame:=base_link")
     assert lines == ["register: error: node.extrinsic_from_tf is true, but tf2_msgs cannot "
                      "be imported: install ros-jazzy-tf2-msgs, or set it false and give "
                      "node.base_T_sensor"], proc.stderr[-2000:]
@@ -113,6 +106,19 @@ def test_transform_stamped_content():
     assert np.allclose(matrix_from_pose(pose), T)
 
 
+def _refused(ros_env, *params: str):
+    """Start the register node with ``-p`` ``params``; it must exit 2: (process, its
+    ``register:`` stderr lines)."""
+    import subprocess
+    import sys
+
+    args = [a for p in params for a in ("-p", p)]
+    proc = subprocess.run([sys.executable, "-m", "integer_ros", "register", "--ros-args", *args],
+                          env=ros_env, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    return proc, [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("register:")]
+
+
 def _tf2_msgs_available() -> bool:
     try:
         import tf2_msgs.msg  # noqa: F401
@@ -122,16 +128,10 @@ def _tf2_msgs_available() -> bool:
 
 
 def test_publish_tf_true_without_tf2_msgs_is_a_config_error(ros_env):
-    import subprocess
-    import sys
 
     if _tf2_msgs_available():
         pytest.skip("tf2_msgs is installed: publish_tf true is valid here")
-    proc = subprocess.run([sys.executable, "-m", "integer_ros", "register", "--ros-args",
-                           "-p", "node.publish_tf:=true"], env=ros_env,
-                          capture_output=True, text=True, timeout=180)
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("register:")]
+    proc, lines = _refused(ros_env, "node.publish_tf:=true")
     assert lines == ["register: error: node.publish_tf is true, but tf2_msgs cannot be "
                      "imported: install ros-jazzy-tf2-msgs, or set node.publish_tf to auto "
                      "or false"], proc.stderr[-2000:]

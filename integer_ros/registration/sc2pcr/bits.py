@@ -74,13 +74,21 @@ if AVAILABLE:
             r = stop
 
     @_jit
+    def _pack_row(row: np.ndarray, out: np.ndarray) -> None:
+        """Write the bits ``row[j] > 0`` into ``out`` (``words(len(row))`` words)."""
+        n = row.shape[0]
+        for word in range(out.shape[0]):
+            acc = np.uint64(0)
+            for b in range(min(64, n - word * 64)):
+                acc |= np.uint64(row[word * 64 + b] > 0) << np.uint64(b)
+            out[word] = acc
+
+    @_jit
     def _pack_rows(rows: np.ndarray) -> np.ndarray:
         s, n = rows.shape
-        out = np.zeros((s, (n + 63) // 64), np.uint64)
+        out = np.empty((s, (n + 63) // 64), np.uint64)
         for i in range(s):
-            for j in range(n):
-                if rows[i, j] > 0:
-                    out[i, j >> 6] |= np.uint64(1) << np.uint64(j & 63)
+            _pack_row(rows[i], out[i])
         return out
 
     @_pjit
@@ -114,7 +122,6 @@ if AVAILABLE:
         columns as well.
         """
         n = cols.shape[1]
-        w = row_bits.shape[1]
         xs, ys, zs, xt, yt, zt = cols[0], cols[1], cols[2], cols[3], cols[4], cols[5]
         inv = np.float32(inv_thr2)
         one = np.float32(1.0)
@@ -127,13 +134,7 @@ if AVAILABLE:
                 ex, ey, ez = bx - xt[j], by - yt[j], bz - zt[j]
                 d = np.sqrt(dx * dx + dy * dy + dz * dz) - np.sqrt(ex * ex + ey * ey + ez * ez)
                 row[j] = max(one - d * d * inv, zero)
-            out = row_bits[i]
-            for word in range(w):
-                acc = np.uint64(0)
-                stop = min(64, n - word * 64)
-                for b in range(stop):
-                    acc |= np.uint64(row[word * 64 + b] > zero) << np.uint64(b)
-                out[word] = acc
+            _pack_row(row, row_bits[i])  # while the row is in cache
 
 
 def pack_columns_(block: torch.Tensor, col_bits: np.ndarray, r0: int) -> None:
