@@ -79,14 +79,18 @@ def test_big_best_effort_clouds_from_a_default_driver_arrive_or_the_node_says_wh
             hinted.append(hint)
         return _received(rec) >= count or bool(hinted)
 
-    try:
-        wait_for(arrived_or_hinted, 60 + 2 * count, "every cloud, or the input hint", node)
+    try:  # to the driver's end: some clouds may arrive under load, then no silence is said
+        def driver_done() -> bool:
+            arrived_or_hinted()  # records a hint while the publisher is still there
+            return driver.poll() is not None
+
+        wait_for(driver_done, 60 + 2 * count, "the driver's end", node)
     finally:
         out, _ = driver.communicate(timeout=180)
     assert driver.returncode == 0, out
     received = _received(rec)
     print(f"{received} of {count} clouds arrived; hint: {hinted[:1]}")
-    if received < count:  # lost in transport: said in diagnostics and once in the log
+    if received == 0:  # every cloud lost in transport: said in diagnostics and once in the log
         assert hinted and "make the driver's publisher reliable" in hinted[0]
         log = node.log_path.read_text(errors="replace").splitlines()
         assert len([ln for ln in log if "best-effort publisher(s) matched" in ln]) == 1
