@@ -190,7 +190,11 @@ def test_backend_choice(monkeypatch):
 def test_warm_up_runs_every_kernel():
     from integer_ros.registration.sc2pcr import bits
 
+    from integer_ros.registration.sc2pcr import consensus_kernel
+
     kernels.warm_up()
     bits.warm_up()
+    consensus_kernel.warm_up()
     assert kernels._cube_pairs.signatures and kernels._csr.signatures
-    assert bits._second_order.signatures and bits._pack_columns.signatures
+    assert bits._second_order_top.signatures and bits._pack_columns.signatures
+    assert consensus_kernel._consensus.signatures

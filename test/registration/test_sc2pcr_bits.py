@@ -32,19 +32,31 @@ def correspondences(seed: int, n: int, inlier_ratio: float = 0.3):
             torch.from_numpy(tgt - tgt.mean(0)).float())
 
 
-@pytest.mark.parametrize("n", [1, 63, 64, 65, 700, 2000])
-def test_packed_product_equals_the_float32_gemm(n):
+@pytest.mark.parametrize(("n", "k"), [(1, 1), (63, 30), (64, 30), (65, 64), (700, 30),
+                                      (2000, 30), (2000, 2000)])
+def test_packed_top_entries_are_the_top_of_the_float32_gemm(n, k):
+    """The kernel keeps the k largest SC2 entries of each seed's row as it counts: the
+    counts and columns of a stable descending sort of the float32 GEMM's rows (equal
+    counts: lowest column first; rows with fewer than k compatible columns end in the
+    first incompatible ones, count 0)."""
     src, tgt = correspondences(n, n)
     col_bits = np.zeros((n, bits.words(n)), np.uint64)
     soft = compatibility(src, tgt, 0.6, col_bits=col_bits)
     seeds = torch.from_numpy(np.random.default_rng(0).choice(n, min(n, 97), replace=False))
-    got = bits.second_order(soft.index_select(0, seeds), col_bits)
-    want = second_order_compatibility(hard_compatibility_(soft.clone()), seeds)
-    assert got.dtype == want.dtype == torch.float32
-    assert torch.equal(got, want)
+    vals, idx = bits.second_order_top(soft.index_select(0, seeds), col_bits, k)
+    want = second_order_compatibility(hard_compatibility_(soft.clone()), seeds)  # (S, N)
+    order = torch.sort(want, dim=1, descending=True, stable=True)
+    assert vals.dtype == torch.float32 and idx.dtype == torch.int64
+    assert torch.equal(vals, order.values[:, :k])
+    assert torch.equal(idx, order.indices[:, :k])
+    assert bool((vals[:, 0] > 0).all())  # a seed is compatible with itself
+    if 1 < k and n // 2 <= k:  # rows with fewer compatible columns than k: zero-filled
+        assert bool((vals == 0).any())
     # the packed columns are the hard matrix's columns
     unpacked = np.unpackbits(col_bits.view(np.uint8), axis=1, bitorder="little")[:, :n]
     np.testing.assert_array_equal(unpacked.T, (soft > 0).numpy())
+    with pytest.raises(ValueError, match="k must be"):
+        bits.second_order_top(soft.index_select(0, seeds), col_bits, n + 1)
 
 
 @pytest.mark.parametrize("n", [1, 65, 2000])
@@ -94,3 +106,57 @@ def test_kernel_choice(monkeypatch):
     monkeypatch.delenv(SC2_KERNEL_ENV)
     assert sc2_kernel(torch.device("cpu")) in ("bits", "int8")
     assert sc2_kernel(torch.device("meta")) == "float32"
+
+
+def _stage_one(src, tgt, n, k1, num_seeds):
+    col_bits = np.zeros((n, bits.words(n)), np.uint64)
+    soft = compatibility(src, tgt, 0.6, col_bits=col_bits)
+    seeds = torch.from_numpy(np.random.default_rng(1).choice(n, num_seeds, replace=False))
+    _, first = bits.second_order_top(soft.index_select(0, seeds), col_bits, k1)
+    return seeds, first
+
+
+@pytest.mark.parametrize(("n", "k1", "k2"), [(40, 30, 20), (3000, 30, 20), (3000, 12, 12)])
+def test_compiled_consensus_is_the_torch_consensus(n, k1, k2):
+    """Stage 2 and the set weights per seed in one compiled loop: the members of a stable
+    top-k2 of the torch shared-neighbour counts, and the torch power-iteration weights
+    (exact arithmetic at a fixed iteration count, within the tolerance when it stops
+    early).  Distances on the threshold may round the other way in torch's cdist."""
+    from integer_ros.registration.sc2pcr import consensus_kernel
+    from integer_ros.registration.sc2pcr.compatibility import _gather, consensus_weights
+
+    src, tgt = correspondences(n + 7, n)
+    seeds, first = _stage_one(src, tgt, n, k1, min(n, 200))
+    members, weights = consensus_kernel.consensus(src, tgt, seeds, first, k2, 0.6, 20, 0.0)
+    # the torch stage 2 with a stable top-k (torch.topk leaves equal counts' order open)
+    ps, pt = _gather(src.double(), first), _gather(tgt.double(), first)
+    local = (torch.cdist(ps, ps) - torch.cdist(pt, pt)).abs() < 0.6
+    ss, st = src.double()[seeds], tgt.double()[seeds]
+    to_seed = (((ps - ss[:, None]).norm(dim=-1) - (pt - st[:, None]).norm(dim=-1)).abs()
+               < 0.6).double()
+    shared = (to_seed[:, None, :] @ local.double())[:, 0] * to_seed
+    order = torch.sort(shared, dim=1, descending=True, stable=True).indices[:, :k2]
+    want = first.gather(1, order)
+    agree = (members == want).all(dim=1)
+    assert float(agree.float().mean()) >= 0.98, int((~agree).sum())  # float64 vs float32
+    assert members.shape == (len(seeds), k2) and weights.shape == (len(seeds), k2)
+    # weights: the torch power iteration on the same sets
+    ref = consensus_weights(_gather(src, members), _gather(tgt, members), 0.6, 20, 0.0)
+    torch.testing.assert_close(weights, ref, atol=2e-5, rtol=1e-4)
+    torch.testing.assert_close(weights.sum(dim=1), torch.ones(len(seeds)), atol=1e-5,
+                               rtol=0)
+    _, w_early = consensus_kernel.consensus(src, tgt, seeds, first, k2, 0.6, 20, 1e-4)
+    assert float((w_early - weights).abs().max()) < 1e-3
+
+
+def test_compiled_consensus_keeps_a_lone_seed_uniform():
+    """A set with no compatible pair at all gets uniform weights, as in torch."""
+    from integer_ros.registration.sc2pcr import consensus_kernel
+
+    src = torch.tensor([[0.0, 0, 0], [10, 0, 0], [0, 20, 0], [30, 30, 0]])
+    tgt = torch.tensor([[0.0, 0, 0], [0, 0, 50], [70, 0, 0], [0, -90, 0]])
+    first = torch.tensor([[0, 1, 2, 3]])
+    members, weights = consensus_kernel.consensus(src, tgt, torch.tensor([0]), first, 3, 0.6,
+                                                  20, 1e-4)
+    assert members[0, 0] == 0  # the seed shares itself
+    torch.testing.assert_close(weights, torch.full((1, 3), 1 / 3))

@@ -5,8 +5,9 @@ float multiply: with row ``s`` of ``C`` and column ``j`` of ``C`` packed 64 to a
 the sum is ``popcount(row_s & col_j)`` over ``N / 64`` words, and only the columns that
 are compatible with the seed are counted (the others are zero).  On a LiDAR pair
 (N = 5000, a quarter of the pairs compatible) that is ~30x fewer instructions than the
-float32 GEMM, with the same exact integer counts: the result equals the float32 path
-entry for entry.  Columns (not rows) are packed because the soft matrix that ``C`` comes
+float32 GEMM, with the same exact integer counts.  The consensus sets only need the
+``k1`` largest entries of each seed's row, so the kernel keeps those as it counts
+(:func:`second_order_top`) and never writes the ``(S, N)`` rows.  Columns (not rows) are packed because the soft matrix that ``C`` comes
 from is not exactly symmetric (its distances come from a matmul expansion).
 """
 
@@ -91,12 +92,35 @@ if AVAILABLE:
             _pack_row(rows[i], out[i])
         return out
 
+    @_jit
+    def _keep_top(vals: np.ndarray, idx: np.ndarray, filled: int, count: float, j: int) -> int:
+        """Insert ``(count, j)`` into the descending ``vals`` / ``idx`` (first ``filled``
+        slots in use); an equal count goes after the ones kept, so among equal counts the
+        lowest columns stay.  Returns the new fill."""
+        k = vals.shape[0]
+        if filled == k:
+            if count <= vals[k - 1]:
+                return filled
+            pos = k - 1
+        else:
+            pos = filled
+            filled += 1
+        while pos > 0 and vals[pos - 1] < count:
+            vals[pos] = vals[pos - 1]
+            idx[pos] = idx[pos - 1]
+            pos -= 1
+        vals[pos] = count
+        idx[pos] = j
+        return filled
+
     @_pjit
-    def _second_order(row_bits: np.ndarray, col_bits: np.ndarray, n: int) -> np.ndarray:
+    def _second_order_top(row_bits: np.ndarray, col_bits: np.ndarray, n: int,
+                          vals: np.ndarray, idx: np.ndarray) -> None:
         s, w = row_bits.shape
-        out = np.zeros((s, n), np.float32)
         for i in numba.prange(s):
             a = row_bits[i]
+            top_v, top_i = vals[i], idx[i]
+            filled = 0
             for word_index in range(w):
                 word = a[word_index]
                 while word:
@@ -107,9 +131,16 @@ if AVAILABLE:
                     count = np.uint64(0)
                     for v in range(w):
                         count += _popcount(a[v] & b[v])
-                    out[i, j] = count
-        return out
-
+                    filled = _keep_top(top_v, top_i, filled, np.float32(count), j)
+            # fewer compatible columns than k: the first incompatible ones, count 0 (the
+            # zero entries a top-k of the whole row takes)
+            j = 0
+            while filled < top_v.shape[0] and j < n:
+                if not (a[j >> 6] >> np.uint64(j & 63)) & np.uint64(1):
+                    top_v[filled] = 0.0
+                    top_i[filled] = j
+                    filled += 1
+                j += 1
 
     @_pjit
     def _soft_and_bits(cols: np.ndarray, inv_thr2: float, soft: np.ndarray,
@@ -161,16 +192,30 @@ def soft_and_bits(src: torch.Tensor, tgt: torch.Tensor, d_thr: float, soft: torc
     return soft
 
 
-def second_order(rows: torch.Tensor, col_bits: np.ndarray) -> torch.Tensor:
-    """``(S, N) float32`` SC2 rows: ``(C[seeds] @ C) * C[seeds]`` with ``C = rows > 0``.
+def second_order_top(rows: torch.Tensor, col_bits: np.ndarray, k: int
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``k`` largest SC2 entries of each seed's row, without the ``(S, N)`` rows.
+
+    ``SC2[s, j] = C[s, j] * sum_i C[s, i] C[i, j]`` with ``C = rows > 0``: what
+    ``torch.topk((C[seeds] @ C) * C[seeds], k)`` selects, the same counts; among equal
+    counts the lowest columns are kept (``torch.topk`` leaves that order open).
 
     Args:
         rows: ``(S, N)`` the seeds' rows of the soft (or hard) compatibility, CPU.
-        col_bits: ``(N, words(N)) uint64``: bit ``k`` of word row ``j`` is ``C[k, j]``.
+        col_bits: ``(N, words(N)) uint64``: bit ``i`` of word row ``j`` is ``C[i, j]``.
+        k: entries per row, ``1 <= k <= N``.
+
+    Returns:
+        ``(S, k) float32`` counts, descending per row, and ``(S, k) int64`` their columns.
     """
-    n = rows.shape[1]
+    s, n = rows.shape
+    if not 1 <= k <= n:
+        raise ValueError(f"k must be in [1, {n}], got {k}")
     row_bits = _pack_rows(np.ascontiguousarray(rows.numpy()))
-    return torch.from_numpy(_second_order(row_bits, col_bits, n))
+    vals = np.empty((s, k), np.float32)
+    idx = np.empty((s, k), np.int64)
+    _second_order_top(row_bits, col_bits, n, vals, idx)
+    return torch.from_numpy(vals), torch.from_numpy(idx)
 
 
 @contextmanager
@@ -198,4 +243,4 @@ def warm_up() -> None:
     points = torch.rand(70, 3)
     with threads(1):
         soft_and_bits(points, points, 0.6, soft, col_bits)
-        second_order(soft[:2], col_bits)
+        second_order_top(soft[:2], col_bits, 3)

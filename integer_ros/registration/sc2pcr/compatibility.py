@@ -169,9 +169,9 @@ def consensus_sets(src: torch.Tensor, tgt: torch.Tensor, seeds: torch.Tensor,
                    sc2_rows: torch.Tensor, k1: int, k2: int, d_thr: float) -> torch.Tensor:
     """Two-stage consensus sampling around every seed.
 
-    Stage 1 keeps the ``k1`` correspondences of highest SC2 with the seed; stage 2 keeps
-    the ``k2`` of those that share most compatible neighbours with the seed inside the
-    stage-1 set.
+    Stage 1 keeps the ``k1`` correspondences of highest SC2 with the seed; stage 2
+    (:func:`consensus_subsets`) keeps the ``k2`` of those that share most compatible
+    neighbours with the seed inside the stage-1 set.
 
     Args:
         src, tgt: ``(N, 3)`` correspondences.
@@ -183,9 +183,27 @@ def consensus_sets(src: torch.Tensor, tgt: torch.Tensor, seeds: torch.Tensor,
     Returns:
         ``(S, k2) int64`` correspondence indices per seed.
     """
-    k1 = min(k1, src.shape[0])
-    k2 = min(k2, k1)
-    first = torch.topk(sc2_rows, k1, dim=1).indices  # (S, k1)
+    first = torch.topk(sc2_rows, min(k1, src.shape[0]), dim=1).indices  # (S, k1)
+    return consensus_subsets(src, tgt, seeds, first, k2, d_thr)
+
+
+def consensus_subsets(src: torch.Tensor, tgt: torch.Tensor, seeds: torch.Tensor,
+                      first: torch.Tensor, k2: int, d_thr: float) -> torch.Tensor:
+    """Stage 2 of the consensus sampling: of each seed's stage-1 set ``first``, the
+    ``k2`` members compatible with the seed that share most compatible neighbours with it
+    inside the set.
+
+    Args:
+        src, tgt: ``(N, 3)`` correspondences.
+        seeds: ``(S,)`` seed indices.
+        first: ``(S, k1) int64`` stage-1 sets (the highest SC2 entries per seed).
+        k2: set size (clipped to k1).
+        d_thr: compatibility threshold (m).
+
+    Returns:
+        ``(S, k2) int64`` correspondence indices per seed.
+    """
+    k2 = min(k2, first.shape[1])
     ps, pt = _gather(src, first), _gather(tgt, first)  # (S, k1, 3)
     local = (torch.cdist(ps, ps) - torch.cdist(pt, pt)).abs_() < d_thr  # (S, k1, k1)
     seed_src, seed_tgt = src.index_select(0, seeds), tgt.index_select(0, seeds)  # (S, 3)

@@ -30,11 +30,12 @@ import torch
 
 from integer_ros.config import SC2PCRConfig
 from integer_ros.registration.matching import sample_indices
-from integer_ros.registration.sc2pcr import bits
+from integer_ros.registration.sc2pcr import bits, consensus_kernel
 from integer_ros.registration.sc2pcr.compatibility import (
     _gather,
     compatibility,
     consensus_sets,
+    consensus_subsets,
     consensus_weights,
     hard_compatibility_,
     leading_eigenvector,
@@ -47,9 +48,9 @@ from integer_ros.registration.sc2pcr.pose_fit import (
     weighted_kabsch,
 )
 
-__all__ = ["SC2PCRResult", "compatibility", "consensus_sets", "consensus_weights",
-           "count_inliers", "distinct_runners_up", "estimate_pose", "hard_compatibility_",
-           "leading_eigenvector", "refine_pose", "residuals", "sc2pcr",
+__all__ = ["SC2PCRResult", "compatibility", "consensus_sets", "consensus_subsets",
+           "consensus_weights", "count_inliers", "distinct_runners_up", "estimate_pose",
+           "hard_compatibility_", "leading_eigenvector", "refine_pose", "residuals", "sc2pcr",
            "second_order_compatibility", "select_seeds", "weighted_kabsch"]
 
 # Rows of the dense NMS fallback per block: bounded temporaries.
@@ -345,18 +346,25 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     clock.lap("hard")
     seeds = select_seeds(src, scores, cfg.nms_radius, max(1, int(n * cfg.seed_ratio)))  # (S,)
     clock.lap("seeds")
-    if col_bits is not None:
-        with bits.threads(torch.get_num_threads()):
-            sc2 = bits.second_order(soft.index_select(0, seeds), col_bits)  # (S, N)
+    if col_bits is not None:  # compiled: stage-1 sets straight from the popcounts,
+        with bits.threads(torch.get_num_threads()):  # then stage 2 and weights per seed
+            _, first = bits.second_order_top(soft.index_select(0, seeds), col_bits,
+                                             min(cfg.k1, n))  # (S, k1)
+            del soft
+            clock.lap("sc2")
+            members, weights = consensus_kernel.consensus(
+                src, tgt, seeds, first, cfg.k2, cfg.d_thr, cfg.power_iters,
+                cfg.power_tol)  # (S, k2) x2
+        src_sets, tgt_sets = _gather(src, members), _gather(tgt, members)  # (S, k2, 3)
     else:
         sc2 = second_order_compatibility(hard, seeds)  # (S, N)
-    del soft, hard
-    clock.lap("sc2")
-    members = consensus_sets(src, tgt, seeds, sc2, cfg.k1, cfg.k2, cfg.d_thr)  # (S, k2)
-    del sc2
-    src_sets, tgt_sets = _gather(src, members), _gather(tgt, members)  # (S, k2, 3)
-    weights = consensus_weights(src_sets, tgt_sets, cfg.d_thr, cfg.power_iters,
-                                cfg.power_tol)  # (S, k2)
+        del soft, hard
+        clock.lap("sc2")
+        members = consensus_sets(src, tgt, seeds, sc2, cfg.k1, cfg.k2, cfg.d_thr)  # (S, k2)
+        del sc2
+        src_sets, tgt_sets = _gather(src, members), _gather(tgt, members)  # (S, k2, 3)
+        weights = consensus_weights(src_sets, tgt_sets, cfg.d_thr, cfg.power_iters,
+                                    cfg.power_tol)  # (S, k2)
     clock.lap("consensus")
     hyps = weighted_kabsch(src_sets, tgt_sets, weights)  # (S, 4, 4)
     counts = count_inliers(hyps, src, tgt, cfg.inlier_threshold)  # (S,)
