@@ -188,9 +188,7 @@ def test_backend_choice(monkeypatch):
 
 
 def test_warm_up_runs_every_kernel():
-    from integer_ros.registration.sc2pcr import bits
-
-    from integer_ros.registration.sc2pcr import consensus_kernel
+    from integer_ros.registration.sc2pcr import bits, consensus_kernel
 
     kernels.warm_up()
     bits.warm_up()
