@@ -43,7 +43,7 @@
       ransac_n: 3
       mutual_filter: false
     registration:
-      method: learned          # learned | fpfh | fpfh-ransac | auto (FPFH too when learned is weak)
+      method: auto             # auto (learned, FPFH too when it is weak) | learned | fpfh | fpfh-ransac
       min_inliers: 50
       min_inlier_ratio: 0.0
       min_constraint_ratio: 0.01

@@ -122,7 +122,10 @@ class RansacConfig:
 class RegistrationConfig:
     """What the :class:`~integer_ros.registration.registrator.Registrator` does and when it converged."""
 
-    method: str = "learned"  # "learned" | "fpfh" | "fpfh-ransac" | "auto" (auto.py)
+    # "auto" | "learned" | "fpfh" | "fpfh-ransac". auto (auto.py): the learned path, and
+    # FPFH + SC2-PCR too when its result is weak; at or above both on every validation
+    # set (docs/RESULTS.md, "auto")
+    method: str = "auto"
     min_inliers: int = 50  # not given: below this a result is flagged not converged
     min_inlier_ratio: float = 0.0
     # not given: a scan whose normals leave a direction unconstrained (plane, corridor;

@@ -63,7 +63,8 @@ def random_checkpoint(tmp_path):
 def test_learned_path_runs_and_reload_keeps_weights_on_a_corrupt_file(
         random_checkpoint, sim_pair, tmp_path):
     src, tgt, _ = sim_pair
-    reg = Registrator(small_cfg(f"model.checkpoint={random_checkpoint}"))
+    reg = Registrator(small_cfg(f"model.checkpoint={random_checkpoint}",
+                                "registration.method=learned"))
     assert reg.method == "learned" and reg.model_id
     scan = reg.describe(src)
     assert scan.kind == "learned" and scan.feats.shape[1] == 32
@@ -109,10 +110,11 @@ def test_yaw_priors_register_a_pair_the_student_fails_turned_by_120_deg(sim_pair
     T_turned = np.eye(4)
     T_turned[:3, :3] = R
     T_gt_turned = T_gt @ invert(T_turned)  # T_target_turnedsource
-    plain = Registrator(small_cfg()).register(src_turned, tgt)
+    plain = Registrator(small_cfg("registration.method=learned")).register(src_turned, tgt)
     rre0, _ = transform_errors(plain.T_target_source, T_gt_turned)
     assert rre0 > 10.0 and plain.yaw_prior_deg == 0.0, rre0
-    reg = Registrator(small_cfg("registration.yaw_priors_deg=[120, 240, 360]"))
+    reg = Registrator(small_cfg("registration.method=learned",
+                                "registration.yaw_priors_deg=[120, 240, 360]"))
     result = reg.register(src_turned, tgt)
     rre, rte = transform_errors(result.T_target_source, T_gt_turned)
     assert result.yaw_prior_deg == 240.0, result
