@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from integer_ros.cli.evaluate import load_sequence
 from integer_ros.config import RegisterNodeConfig, load_config
 from integer_ros.evaluation.metrics import make_pairs, parse_edges, score_pair
+from integer_ros.evaluation.replay import load_sequence
 from integer_ros.registration.auto import fpfh_wins, is_weak
 from integer_ros.registration.overlap import overlap
 from integer_ros.registration.registrator import Registrator

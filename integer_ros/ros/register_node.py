@@ -30,7 +30,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from integer_ros.config import RegisterNodeSection
+from integer_ros.config import LEARNED_METHODS, RegisterNodeSection
 from integer_ros.errors import CloudFormatError, ConfigError
 from integer_ros.geometry import invert
 from integer_ros.io.cloud import Cloud
@@ -647,7 +647,7 @@ class RegisterNode(LoopNode, Node):
         reg = self.registrator
         current = f"{reg.method}{' ' + reg.model_id if reg.model_id else ''}"
         ok, message = False, ""
-        if self.cfg.registration.method != "learned":
+        if self.cfg.registration.method not in LEARNED_METHODS:
             message = (f"registration.method is '{self.cfg.registration.method}': this node "
                        "uses no weights; nothing reloaded")
         else:

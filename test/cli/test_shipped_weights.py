@@ -1,7 +1,7 @@
 """The shipped weights keep the README's figure on the bundled sample bag (slow).
 
-README, "shipped student ..., sample bag, 50 pairs": RR 100 / 100 / 90 / 50 / 10,
-mRR 70.0 (`make demo`: ``evaluate bags/sample_hdl64 --max-pairs-per-bin 10``).  One pair
+README, "sample bag, shipped weights, auto": RR 100 / 100 / 100 / 60 / 10, mRR 74.0
+(`make demo`: ``evaluate bags/sample_hdl64 --max-pairs-per-bin 10``, the default method).  One pair
 is 10 points of its bin and 2 of mRR; MARGIN allows two pairs (thread-count rounding can
 flip a pair at a threshold), so a real loss of accuracy fails.
 """
@@ -14,7 +14,7 @@ import pytest
 from integer_ros.cli.main import main
 
 SAMPLE_BAG = Path(__file__).resolve().parents[2] / "bags" / "sample_hdl64"
-README_MRR = 70.0
+README_MRR = 74.0
 MARGIN = 4.0
 
 
@@ -26,6 +26,6 @@ def test_shipped_weights_keep_the_documented_mrr_on_the_sample_bag(tmp_path, cap
     printed = capsys.readouterr().out
     summary = json.loads((tmp_path / "latest" / "summary.json").read_text())
     (method,) = summary["methods"]
-    assert method["weights"] is None and method["method"].startswith("learned"), method
+    assert method["weights"] is None and method["method"].startswith("auto"), method
     assert summary["pairs"] == 50
     assert summary["mrr"] >= README_MRR - MARGIN, printed

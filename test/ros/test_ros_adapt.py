@@ -165,7 +165,7 @@ def test_adaptation_hot_swap_services_and_resume_after_kill_9(sim_bag, sim_seque
     assert last.parent == out.resolve()
     wait_until(lambda: reg.run.diagnostics.get("model_id") == checkpoint_id(last), 30,
                "the register node to load the announced weights", register)
-    assert reg.run.diagnostics["method"] == "learned"
+    assert reg.run.diagnostics["method"] == "auto"
     # best effort: scans sent before the node's reader has matched the player's writer are
     # lost (CI once saw 6 of 21 arrive); every scan that arrived is in the buffer
     assert int(d["scans_received"]) >= 3 and d["buffer_scans"] == d["scans_received"]

@@ -48,6 +48,6 @@ def test_bundled_weights_over_dds_agree_with_icp_on_real_scans(graph, start_node
         errors.append(errors_vs_truth(T, ref.T[(j - 1, j)]))
     assert all(rre < 1.0 and rte < 0.3 for rre, rte in errors), errors
     wait_until(lambda: rec.diagnostics_count > 0, 30, "diagnostics", node)
-    assert run.diagnostics["method"] == "learned", run.diagnostics
+    assert run.diagnostics["method"] == "auto", run.diagnostics
     assert run.diagnostics["worker_errors"] == "0"
     assert node.stop() == 0

@@ -78,7 +78,7 @@ def test_watch_weights_false_ignores_announcements(graph, start_node, tmp_path, 
     if watch:
         wait_until(lambda: rec.run.diagnostics.get("model_id") == checkpoint_id(good), 60,
                    "the announced weights", node)
-        assert rec.run.diagnostics["method"] == "learned"
+        assert rec.run.diagnostics["method"] == "auto"  # the default method, with weights
     else:
         time.sleep(5.0)  # ten diagnostics periods: time enough for a swap to show
         seen = rec.diagnostics_count
