@@ -233,14 +233,15 @@ class Registrator:
         if math.isnan(learned.overlap):  # the overlap checks did not score it
             learned.overlap = score(learned.T_target_source)
         learned.timings_ms["auto_score"] = _ms(t0)
-        learned.timings_ms["total"] += learned.timings_ms["auto_score"]
+        learned.timings_ms["total"] = (learned.timings_ms.get("total", 0.0)
+                                       + learned.timings_ms["auto_score"])
         if not is_weak(learned, r):
             return learned
         t0 = time.perf_counter()
         fpfh = self._register_once(self._classical(source), self._classical(target))
         fpfh.overlap = score(fpfh.T_target_source)
         fpfh.path = "fpfh"
-        spent = learned.timings_ms["total"] + _ms(t0)
+        spent = learned.timings_ms["total"] + _ms(t0)  # set above
         if fpfh_wins(learned, fpfh, r.auto_switch_margin):
             best, other = fpfh, learned
         else:

@@ -93,7 +93,7 @@ def test_reset_reload_and_announced_weights(sim_sequence, graph, start_node, tmp
     assert set_remote_parameter(graph, "register", "model.checkpoint", str(good))
     res = call_service(graph, Trigger, "/register/reload_weights")
     assert res.success, res.message
-    assert diag("method") == "learned" and run.diagnostics["model_id"] == checkpoint_id(good)
+    assert diag("method") == "auto" and run.diagnostics["model_id"] == checkpoint_id(good)
     # the keyframe (described with FPFH) is described again with the new weights
     s3 = scan(3, 103)
     assert s3 in run.relative and int(diag("redescribed_scans")) >= 1

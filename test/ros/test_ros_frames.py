@@ -181,8 +181,9 @@ def test_base_odometry_tf_and_clouds_over_dds(sim_sequence, graph, start_node):
     T = matrix_from_pose(odo.pose.pose)
     assert np.linalg.norm(T[:3, 3] - T_gt[:3, 3]) < 0.3, (T[:3, 3], T_gt[:3, 3])
     # the sim drives along the sensor's x at ~10 m/s: the base's +y with this mounting
+    # (within the 0.3 m per 0.1 s scan that the poses are held to: +-3 m/s)
     v = odo.twist.twist.linear
-    assert 8.0 < v.y < 12.0 and abs(v.x) < 1.5, (v.x, v.y)
+    assert 7.0 < v.y < 13.0 and abs(v.x) < 1.5, (v.x, v.y)
     # the relative pose stays the sensor's T_target_source, in the sensor frame
     rel = rec.run.relative[102 * NS // 10].msg
     assert rel.header.frame_id == "velodyne"

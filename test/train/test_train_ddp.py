@@ -284,7 +284,7 @@ def _registers(student: Path, sequence: Path) -> None:
     cfg = from_dict(RegistratorConfig, {"model": {"checkpoint": str(student)},
                                         "matching": {"num_samples": 500}})
     reg = Registrator(cfg)
-    assert reg.method == "learned"
+    assert reg.method == "auto"  # the default method, with the trained weights
     scans = [np.fromfile(sequence / "velodyne" / f"{i:06d}.bin", np.float32).reshape(-1, 4)
              for i in (0, 1)]
     result = reg.register(scans[0][:, :3], scans[1][:, :3])

@@ -141,7 +141,7 @@ def test_run_writes_products_and_student_registers(full_run, sequence):
     cfg = from_dict(RegistratorConfig, {"model": {"checkpoint": str(full_run.student)},
                                         "matching": {"num_samples": 500}})
     reg = Registrator(cfg)
-    assert reg.method == "learned"
+    assert reg.method == "auto"  # the default method, with the trained weights
     scans = [np.fromfile(sequence / "velodyne" / f"{i:06d}.bin", np.float32).reshape(-1, 4)
              for i in (0, 1)]
     result = reg.register(scans[0][:, :3], scans[1][:, :3])
