@@ -233,15 +233,14 @@ class Registrator:
         if math.isnan(learned.overlap):  # the overlap checks did not score it
             learned.overlap = score(learned.T_target_source)
         learned.timings_ms["auto_score"] = _ms(t0)
-        learned.timings_ms["total"] = (learned.timings_ms.get("total", 0.0)
-                                       + learned.timings_ms["auto_score"])
+        learned.timings_ms["total"] += learned.timings_ms["auto_score"]
         if not is_weak(learned, r):
             return learned
         t0 = time.perf_counter()
         fpfh = self._register_once(self._classical(source), self._classical(target))
         fpfh.overlap = score(fpfh.T_target_source)
         fpfh.path = "fpfh"
-        spent = learned.timings_ms["total"] + _ms(t0)  # set above
+        spent = learned.timings_ms["total"] + _ms(t0)
         if fpfh_wins(learned, fpfh, r.auto_switch_margin):
             best, other = fpfh, learned
         else:
@@ -367,13 +366,20 @@ class Registrator:
         constrained = min(source.constraint_ratio, target.constraint_ratio
                           if target is not None else 1.0) >= r.min_constraint_ratio
         converged = inliers >= r.min_inliers and ratio >= r.min_inlier_ratio and constrained
-        timings["total"] = sum(v for k, v in timings.items() if k != "total")
         return RegistrationResult(T, bool(converged), inliers, float(ratio), n_corr,
-                                  method or source.kind + "+sc2pcr", source.model_id, timings)
+                                  method or source.kind + "+sc2pcr", source.model_id,
+                                  _with_total(timings))
 
     def _failed(self, source, n_corr, timings) -> RegistrationResult:
+        _with_total(timings)
         return RegistrationResult(np.eye(4), False, 0, 0.0, n_corr, source.kind,
                                   source.model_id, timings)
+
+
+def _with_total(timings: dict[str, float]) -> dict[str, float]:
+    """``timings`` with ``total``, the sum of its stages (every result carries one)."""
+    timings["total"] = sum(v for k, v in timings.items() if k != "total")
+    return timings
 
 
 def _as_tensor(x, device):

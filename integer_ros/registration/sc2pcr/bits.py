@@ -7,8 +7,9 @@ are compatible with the seed are counted (the others are zero).  On a LiDAR pair
 (N = 5000, a quarter of the pairs compatible) that is ~30x fewer instructions than the
 float32 GEMM, with the same exact integer counts.  The consensus sets only need the
 ``k1`` largest entries of each seed's row, so the kernel keeps those as it counts
-(:func:`second_order_top`) and never writes the ``(S, N)`` rows.  Columns (not rows) are packed because the soft matrix that ``C`` comes
-from is not exactly symmetric (its distances come from a matmul expansion).
+(:func:`second_order_top`) and never writes the ``(S, N)`` rows.  Columns (not rows) are
+packed because the soft matrix that ``C`` comes from is not exactly symmetric (its
+distances come from a matmul expansion).
 """
 
 from __future__ import annotations
@@ -173,6 +174,12 @@ def pack_columns_(block: torch.Tensor, col_bits: np.ndarray, r0: int) -> None:
     _pack_columns(block.numpy(), col_bits, r0)
 
 
+def columns(src: torch.Tensor, tgt: torch.Tensor) -> np.ndarray:
+    """``(6, N) float32`` x, y, z of the source points, then of the target points: the
+    structure of arrays the compiled loops read."""
+    return np.ascontiguousarray(torch.cat([src, tgt], dim=1).T.numpy(), dtype=np.float32)
+
+
 def soft_and_bits(src: torch.Tensor, tgt: torch.Tensor, d_thr: float, soft: torch.Tensor,
                   col_bits: np.ndarray) -> torch.Tensor:
     """The soft compatibility ``clamp(1 - d^2 / d_thr^2, 0)`` into ``soft`` and its hard
@@ -187,8 +194,7 @@ def soft_and_bits(src: torch.Tensor, tgt: torch.Tensor, d_thr: float, soft: torc
     Returns:
         ``soft``.
     """
-    cols = np.ascontiguousarray(torch.cat([src, tgt], dim=1).T.numpy(), dtype=np.float32)
-    _soft_and_bits(cols, 1.0 / (d_thr * d_thr), soft.numpy(), col_bits)
+    _soft_and_bits(columns(src, tgt), 1.0 / (d_thr * d_thr), soft.numpy(), col_bits)
     return soft
 
 

@@ -5,7 +5,7 @@ The torch code (:func:`~integer_ros.registration.sc2pcr.compatibility.consensus_
 and :func:`~integer_ros.registration.sc2pcr.compatibility.consensus_weights`) runs these
 as batched ``(S, k1, k1)`` tensor passes: a dozen small kernels over 1000 seeds, each
 writing its temporaries to memory.  Here one parallel loop over the seeds does it all in
-a seed's own ``k1 x k1`` scratch, which stays in L1.  Same arithmetic, with two
+a seed's own ``k1 x k1`` scratch, which stays in L1.  Same arithmetic, with three
 differences:
 
 - distances are direct differences (``torch.cdist`` of more than 25 points takes a matmul
@@ -29,8 +29,7 @@ AVAILABLE = bits.AVAILABLE
 if AVAILABLE:
     import numba
 
-    _jit = numba.njit(cache=True, nogil=True)
-    _pjit = numba.njit(cache=True, nogil=True, parallel=True)
+    from integer_ros.registration.sc2pcr.bits import _jit, _pjit
 
     @_jit
     def _dist(c: np.ndarray, a: int, b: int, o: int) -> float:
@@ -148,7 +147,7 @@ def consensus(src: torch.Tensor, tgt: torch.Tensor, seeds: torch.Tensor, first: 
     """
     s, k1 = first.shape
     k2 = min(k2, k1)
-    cols = np.ascontiguousarray(torch.cat([src, tgt], dim=1).T.numpy(), dtype=np.float32)
+    cols = bits.columns(src, tgt)
     members = np.empty((s, k2), np.int64)
     weights = np.empty((s, k2), np.float32)
     _consensus(cols, np.ascontiguousarray(seeds.numpy(), dtype=np.int64),
