@@ -4,11 +4,13 @@ Every verb lives in a module with ``add_verbs(sub)`` (:data:`VERB_MODULES`, in t
 of ``--help``). Each verb validates its arguments before importing heavy modules (torch,
 open3d, rclpy), so ``--help`` and user mistakes answer fast. User mistakes (an
 :class:`~integer_ros.errors.IntegerRosError`) print one line and exit 2; no traceback.
+Ctrl-C exits 130, also when it lands inside a heavy import (:mod:`.interrupt`).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from typing import Sequence
 
@@ -26,6 +28,7 @@ from integer_ros.cli import (
     soak,
     train,
 )
+from integer_ros.cli import interrupt
 from integer_ros.errors import IntegerRosError
 
 VERB_MODULES = (demo, align, convert, evaluate, sim, ros, play, adapt_experiment, soak, train,
@@ -56,12 +59,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    previous = signal.getsignal(signal.SIGINT)
+    installed = interrupt.install()
     try:
         return int(args.func(args) or 0)
     except IntegerRosError as err:
         return _fail(str(err))
     except KeyboardInterrupt:
         return 130
+    finally:
+        if installed:
+            signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover
