@@ -22,13 +22,13 @@ from integer_ros.cli import (
     convert,
     demo,
     evaluate,
+    interrupt,
     play,
     ros,
     sim,
     soak,
     train,
 )
-from integer_ros.cli import interrupt
 from integer_ros.errors import IntegerRosError
 
 VERB_MODULES = (demo, align, convert, evaluate, sim, ros, play, adapt_experiment, soak, train,
