@@ -185,12 +185,14 @@ class RotationConfig:
 
     yaw_deg: float = 0.0  # yaw drawn from [-yaw_deg, yaw_deg] per scan; 180: full circle
     tilt_deg: float = 0.0  # tilt about a random horizontal axis, drawn from [0, tilt_deg]
+    fraction: float = 1.0  # share of pairs turned; the rest stay as the sensor saw them
     sti: bool = True  # turn the fragments of stage 1
     teacher_student: bool = True  # turn the student's scans of stage 2
 
     def __post_init__(self) -> None:
         _check(0 <= self.yaw_deg <= 180, "rotation.yaw_deg must be in [0, 180]")
         _check(0 <= self.tilt_deg <= 30, "rotation.tilt_deg must be in [0, 30]")
+        _check(0 < self.fraction <= 1, "rotation.fraction must be in (0, 1]")
 
 
 @dataclass

@@ -55,8 +55,11 @@ def draw_rotation(rng, yaw_deg: float, tilt_deg: float) -> np.ndarray:
 
 
 def draw_pair(rng, cfg) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(R_s, R_t)`` for one pair from a :class:`RotationConfig`; None when it is off."""
+    """``(R_s, R_t)`` for one pair from a :class:`RotationConfig`; None when it is off
+    or the pair falls outside ``cfg.fraction`` (a fraction of 1 draws no extra number)."""
     if cfg.yaw_deg <= 0 and cfg.tilt_deg <= 0:
+        return None
+    if cfg.fraction < 1 and _uniform(rng)[0] >= cfg.fraction:
         return None
     return (draw_rotation(rng, cfg.yaw_deg, cfg.tilt_deg),
             draw_rotation(rng, cfg.yaw_deg, cfg.tilt_deg))

@@ -128,3 +128,20 @@ def test_sti_step_trains_on_turned_fragments(setup):  # noqa: F811
         assert np.isfinite(s.loss) and s.num_labels > 50
         losses.append(s.loss)
     assert losses[0] != pytest.approx(losses[1])
+
+
+def test_a_fraction_of_pairs_is_turned_and_one_leaves_the_stream_alone():
+    from integer_ros.errors import ConfigError
+    from integer_ros.train import turn
+    from integer_ros.train.config import RotationConfig
+
+    half = RotationConfig(yaw_deg=180.0, fraction=0.5)
+    rng = np.random.default_rng(3)
+    turned = [turn.draw_pair(rng, half) is not None for _ in range(2000)]
+    assert 0.45 < np.mean(turned) < 0.55
+    # fraction 1 draws exactly what the section drew before it had a fraction
+    a, b = np.random.default_rng(4), np.random.default_rng(4)
+    full = turn.draw_pair(a, RotationConfig(yaw_deg=180.0, tilt_deg=3.0))
+    assert np.array_equal(full[0], turn.draw_rotation(b, 180.0, 3.0))
+    with pytest.raises(ConfigError, match="rotation.fraction"):
+        RotationConfig(yaw_deg=180.0, fraction=0.0)
