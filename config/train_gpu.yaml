@@ -88,6 +88,7 @@ mds:
 rotation:                   # train/turn.py: each scan of a pair turned on its own
   yaw_deg: 180.0            # the full circle: one description serves any heading
   tilt_deg: 5.0             # hand-held and small-robot sensors roll and pitch
+  fraction: 1.0             # share of pairs turned (TRAINING.md: what turning costs far pairs)
   sti: true
   teacher_student: true
 motion_gate:                # not in the paper; see integer_ros/train/motion_gate.py
