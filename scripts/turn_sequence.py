@@ -14,10 +14,11 @@ import sys
 from integer_ros.sim.turned import turn_sequence
 
 if __name__ == "__main__":
-    if len(sys.argv) not in (3, 4, 5):
+    args = sys.argv[1:]
+    if len(args) not in (2, 3, 4):
         sys.exit(__doc__)
-    yaws = turn_sequence(sys.argv[1], sys.argv[2], int(sys.argv[3]) if len(sys.argv) >= 4
-                         else 0, float(sys.argv[4]) if len(sys.argv) == 5 else 180.0,
-                         force=True)
+    seed = int(args[2]) if len(args) > 2 else 0
+    max_yaw = float(args[3]) if len(args) > 3 else 180.0
+    yaws = turn_sequence(args[0], args[1], seed, max_yaw, force=True)
     print(f"{len(yaws)} scans turned by yaws in [{yaws.min():.0f}, {yaws.max():.0f}] deg "
-          f"-> {sys.argv[2]}")
+          f"-> {args[1]}")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
+from contextlib import contextmanager
 
 RETRY_S = 0.1
 _IMPORT_FILES = ("<frozen importlib._bootstrap>", "<frozen importlib._bootstrap_external>")
@@ -52,3 +53,15 @@ def install() -> bool:
         return False
     signal.signal(signal.SIGINT, _handler)
     return True
+
+
+@contextmanager
+def deferred_sigint():
+    """:func:`install` for the ``with`` block, the previous handler back after it."""
+    previous = signal.getsignal(signal.SIGINT)
+    installed = install()
+    try:
+        yield
+    finally:
+        if installed:
+            signal.signal(signal.SIGINT, previous)

@@ -10,7 +10,6 @@ Ctrl-C exits 130, also when it lands inside a heavy import (:mod:`.interrupt`).
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from typing import Sequence
 
@@ -59,17 +58,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    previous = signal.getsignal(signal.SIGINT)
-    installed = interrupt.install()
     try:
-        return int(args.func(args) or 0)
+        with interrupt.deferred_sigint():
+            return int(args.func(args) or 0)
     except IntegerRosError as err:
         return _fail(str(err))
     except KeyboardInterrupt:
         return 130
-    finally:
-        if installed:
-            signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -371,9 +371,8 @@ class Registrator:
                                   _with_total(timings))
 
     def _failed(self, source, n_corr, timings) -> RegistrationResult:
-        _with_total(timings)
         return RegistrationResult(np.eye(4), False, 0, 0.0, n_corr, source.kind,
-                                  source.model_id, timings)
+                                  source.model_id, _with_total(timings))
 
 
 def _with_total(timings: dict[str, float]) -> dict[str, float]:
