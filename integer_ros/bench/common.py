@@ -240,13 +240,13 @@ def bench_registrator(device="cpu", method: str = "learned", overrides: list[str
     Returns:
         ``(registrator, weights)``; ``weights`` is ``""`` for the classical methods.
     """
-    from integer_ros.config import RegistratorConfig, load_config
+    from integer_ros.config import LEARNED_METHODS, RegistratorConfig, load_config
     from integer_ros.registration.registrator import Registrator
 
     cfg = load_config(RegistratorConfig, overrides=[
         f"registration.method={method}", "model.checkpoint=none", *overrides])
     reg = Registrator(cfg, device=device)
-    if method != "learned":
+    if method not in LEARNED_METHODS:
         return reg, ""
     with tempfile.TemporaryDirectory(prefix="integer_bench_") as tmp:
         path, weights = save_bench_weights(Path(tmp), device)

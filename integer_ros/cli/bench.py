@@ -13,6 +13,7 @@ this file only parses the options, states the machine and dispatches:
   alternatives  FPFH+RANSAC, FPFH+SC2-PCR and the learned path     (alternatives.py)
   ddp           training steps/s with 1 and 2 torchrun processes   (ddp.py)
   threads       one registration from the main thread vs a worker  (threads.py)
+  gil           how long each per-scan step keeps other threads out (gil.py)
 
 Timings are median and p95 over ``--repeats`` runs; sections that run torch add a cuda
 column where CUDA is available.  Heavy imports wait until a section runs.
@@ -30,7 +31,8 @@ from pathlib import Path
 
 MODULES = {"sim": "simulator", "stages": "stages", "sc2pcr": "sc2pcr_sweep",
            "scaling": "scaling", "memory": "memory", "train": "training",
-           "alternatives": "alternatives", "ddp": "ddp", "threads": "threads"}
+           "alternatives": "alternatives", "ddp": "ddp", "threads": "threads",
+           "gil": "gil"}
 SECTIONS = tuple(MODULES)
 
 

@@ -24,14 +24,12 @@ def constraint_ratio(points: np.ndarray, radius: float, max_nn: int = 30) -> flo
     Returns:
         The ratio in [0, 1]; 0.0 for fewer than 3 distinct points.
     """
-    import open3d as o3d
+    from integer_ros.registration import neighbourhood
 
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) < 3:
         return 0.0
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
-    normals = np.asarray(pc.normals)  # (N, 3), unit or zero where no neighbours
+    normals = neighbourhood.normals(pts, radius, max_nn)  # (N, 3) unit; GIL released
     normals = normals[np.isfinite(normals).all(axis=1)]
     if len(normals) == 0:
         return 0.0

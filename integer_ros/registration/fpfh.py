@@ -1,4 +1,4 @@
-"""Classical features: Open3D FPFH, and the FPFH + RANSAC reference baseline.
+"""Classical features: FPFH, and the FPFH + RANSAC reference baseline.
 
 FPFH keypoints feed the same matcher and SC2-PCR estimator as the learned features
 (the ``fpfh`` method, also the fallback without weights); :func:`fpfh_ransac` is Open3D's
@@ -11,6 +11,7 @@ import numpy as np
 import open3d as o3d
 
 from integer_ros.config import FPFHConfig, RansacConfig
+from integer_ros.registration import neighbourhood
 from integer_ros.registration.preprocess import voxel_downsample
 
 FPFH_DIM = 33
@@ -50,6 +51,16 @@ def compute_fpfh(points: np.ndarray, cfg: FPFHConfig) -> tuple[np.ndarray, np.nd
     keypoints, _ = voxel_downsample(pts, cfg.voxel_size)  # (M, 3)
     if len(keypoints) == 0:
         return keypoints, np.zeros((0, FPFH_DIM), dtype=np.float32)
+    # compiled, GIL released (neighbourhood.py); open3d_fpfh is the same in Open3D
+    normals = neighbourhood.normals(keypoints, cfg.normal_radius, cfg.normal_max_nn,
+                                    viewpoint=np.zeros(3))
+    feats = neighbourhood.fpfh(keypoints, normals, cfg.feature_radius, cfg.feature_max_nn)
+    return keypoints, np.ascontiguousarray(feats, dtype=np.float32)
+
+
+def open3d_fpfh(keypoints: np.ndarray, cfg: FPFHConfig) -> np.ndarray:
+    """``(M, 33) float32``: Open3D's normals and FPFH of the keypoints, the reference of
+    :mod:`~integer_ros.registration.neighbourhood` (which releases the GIL; this holds it)."""
     pcd = _cloud(keypoints)
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
         radius=cfg.normal_radius, max_nn=cfg.normal_max_nn))
@@ -57,8 +68,7 @@ def compute_fpfh(points: np.ndarray, cfg: FPFHConfig) -> tuple[np.ndarray, np.nd
     fpfh = o3d.pipelines.registration.compute_fpfh_feature(
         pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.feature_radius,
                                                   max_nn=cfg.feature_max_nn))
-    feats = np.asarray(fpfh.data, dtype=np.float32).T  # (M, 33)
-    return keypoints, np.ascontiguousarray(feats)
+    return np.ascontiguousarray(np.asarray(fpfh.data, dtype=np.float32).T)  # (M, 33)
 
 
 def fpfh_ransac(src_pts: np.ndarray, src_feats: np.ndarray, tgt_pts: np.ndarray,

@@ -7,7 +7,7 @@ under the right pose.  On validation sequence sim 07 (89 pairs, 534 poses from t
 student with and without yaw priors) every right pose overlapped 0.35-0.88 of the
 source's above-ground keypoints within 0.6 m, every wrong one at most 0.28.
 
-Pure numpy + Open3D (its KD-tree); no rclpy.
+Pure numpy + compiled neighbourhood queries (neighbourhood.py); no rclpy.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from collections.abc import Callable
 import numpy as np
 
 from integer_ros.geometry import transform_points
+from integer_ros.registration import neighbourhood
 
 
 def above_ground(points: np.ndarray, height: float) -> np.ndarray:
@@ -48,20 +49,15 @@ def overlap_scorer(source: np.ndarray, target: np.ndarray, radius: float,
         the scorer; it returns a share in [0, 1], 0 when the source has no above-ground
         point or the target is empty.
     """
-    import open3d as o3d
-
     src = np.asarray(source, dtype=np.float64)
     src = src[above_ground(src, height)]
     if len(src) == 0 or len(target) == 0:
         return lambda T_target_source: 0.0
-    ref = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
-        np.asarray(target, dtype=np.float64)))
+    grid = neighbourhood.Grid(target, radius)  # compiled queries, GIL released
 
     def score(T_target_source: np.ndarray) -> float:
         moved = transform_points(np.asarray(T_target_source, dtype=np.float64), src)
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(moved))
-        dist = np.asarray(cloud.compute_point_cloud_distance(ref))
-        return float((dist < radius).mean())
+        return float(neighbourhood.within(grid, moved).mean())
 
     return score
 

@@ -41,8 +41,11 @@ def test_stages_section_times_every_stage_and_names_weights_and_threads(
     data, text = bench(tmp_path, capsys, "--sections", "stages", "--threads", "1", *QUICK)
     res = data["stages"]
     assert [r["stage"] for r in res["rows"]] == list(STAGES) and res["devices"][0] == "cpu"
-    assert all(positive(r["cpu"]) for r in res["rows"])
     by = {r["stage"]: r for r in res["rows"]}
+    # kernel maps: a first forward minus a second, clipped at 0; at 3000 points the maps
+    # take about a millisecond, within the two forwards' noise
+    assert all(positive(r["cpu"]) for r in res["rows"] if r["stage"] != "kernel maps")
+    assert by["kernel maps"]["cpu"]["median_ms"] >= 0
     assert by["total"]["per"] == "pair" and by["backbone"]["per"] == "scan"
     # the facade does at least the backbone work of its two scans
     assert by["total"]["cpu"]["median_ms"] > by["backbone"]["cpu"]["median_ms"]
@@ -137,6 +140,17 @@ def test_threads_section_times_main_and_worker_per_thread_count(tmp_path, capsys
         for caller in ("main", "worker"):
             assert positive(r[caller]["describe"]) and positive(r[caller]["register"])
     assert "worker" in text and "describe vs main" in text
+
+
+def test_gil_section_pauses_per_step_in_open3d_and_compiled(tmp_path, capsys):
+    data, text = bench(tmp_path, capsys, "--sections", "gil", "--threads", "1", *QUICK)
+    rows = {r["step"]: r for r in data["gil"]["rows"]}
+    for kind in ("normals", "FPFH", "overlap score"):
+        assert {f"{kind}, Open3D", f"{kind}, compiled"} <= set(rows)
+    assert any(k.startswith("register_features (auto)") for k in rows)
+    for r in rows.values():
+        assert r["median_ms"] > 0 and 0 < r["longest_pause_ms"] <= r["worst_pause_ms"]
+    assert data["gil"]["keypoints"] > 100 and "longest gap" in text
 
 
 def test_unknown_section_is_refused():

@@ -105,7 +105,10 @@ def test_ctrl_c_exits_130_without_a_traceback(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "integer_ros", "evaluate",
                              str(ROOT / "bags" / "sample_hdl64"), "--out", str(tmp_path),
                              "--set", "model.num_threads=1"], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # a suite started in the background inherits SIGINT ignored;
+                            # the command at a terminal has it at its default
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 300
         # the results folder's config.yaml is written just before the first registration

@@ -1,0 +1,463 @@
+"""Point neighbourhoods in compiled code that releases the GIL: normals, FPFH, overlap.
+
+Open3D's KD-tree calls hold Python's GIL for their whole run (``estimate_normals``,
+``compute_fpfh_feature``, ``compute_point_cloud_distance``): while one runs, no other
+thread of the process runs Python, so a node's executor cannot take the next cloud off
+DDS and a second pipeline stage stalls (``integer-ros bench --sections gil`` measures
+the longest hold).  These numba kernels (``nogil``) compute the same things:
+
+- the neighbourhood of a query is what Open3D's hybrid search returns: the ``max_nn``
+  nearest points strictly closer than the radius, nearest first, the query itself
+  included when it is one of the points;
+- a normal is the eigenvector of the smallest eigenvalue of the neighbourhood's
+  covariance (three neighbours at least, else ``(0, 0, 1)``), turned towards a viewpoint;
+- FPFH is Rusu et al.'s: per point a simplified histogram (SPFH) of the pair angles to
+  its neighbours, 11 bins per angle, summing to 100 each, then the neighbours' SPFH
+  weighted by inverse squared distance and normalised per angle, plus its own.
+
+The points go into a grid of cells one radius wide, keys in mixed radix with z fastest,
+so the 3 x 3 x 3 cells around a query are 9 ranges of the sorted keys.  Results agree
+with Open3D to rounding, up to ties in distance (tests in
+``test/registration/test_neighbourhood.py``); without numba the callers keep Open3D.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from contextlib import contextmanager
+
+import numpy as np
+
+try:  # without numba the callers use Open3D (same results, GIL held)
+    import numba
+
+    AVAILABLE = True
+    _jit = numba.njit(cache=True, nogil=True)
+    _pjit = numba.njit(cache=True, nogil=True, parallel=True)
+    _prange = numba.prange
+except ImportError:  # pragma: no cover - numba is a pinned dependency
+    AVAILABLE = False
+    _prange = range
+
+    def _jit(fn):
+        return fn
+
+    _pjit = _jit
+
+FPFH_BINS = 11  # per angle; 3 angles: 33 values
+
+
+@contextmanager
+def _threads():
+    """numba's parallel loops on torch's thread count (the caller's budget) meanwhile;
+    numba's default (all cores) where torch is not loaded."""
+    torch = sys.modules.get("torch")
+    if not AVAILABLE or torch is None:
+        yield
+        return
+    saved = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(saved)
+
+
+# --------------------------------------------------------------------------- grid
+
+class Grid:
+    """Points sorted into cells of width ``radius`` for radius queries.
+
+    Attributes:
+        points: ``(N, 3) float64`` the points in cell order.
+        order: ``(N,) int64`` their indices in the caller's array.
+        keys: ``(N,) int64`` sorted cell keys.
+        lo: ``(3,) float64`` origin of cell ``(1, 1, 1)`` minus one cell.
+        dims: ``(3,) int64`` cells per axis (one empty layer around the points).
+        cell: cell width (m).
+    """
+
+    def __init__(self, points: np.ndarray, radius: float):
+        if not radius > 0:
+            raise ValueError(f"radius must be > 0, got {radius}")
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        self.cell = float(radius)
+        if len(pts) == 0:
+            self.lo = np.zeros(3)
+            self.dims = np.ones(3, np.int64)
+        else:
+            self.lo = pts.min(axis=0) - self.cell
+            self.dims = np.floor((pts.max(axis=0) - self.lo) / self.cell).astype(np.int64) + 2
+        if float(np.prod(self.dims.astype(np.float64))) >= 2.0 ** 62:
+            raise ValueError("points too spread out for a grid of this radius")
+        keys = _cell_keys(pts, self.lo, self.cell, self.dims)
+        self.order = np.argsort(keys, kind="stable")
+        self.keys = keys[self.order]
+        self.points = pts[self.order]
+
+
+@_jit
+def _cell_keys(pts, lo, cell, dims):
+    keys = np.empty(pts.shape[0], np.int64)
+    for i in range(pts.shape[0]):
+        cx = int(math.floor((pts[i, 0] - lo[0]) / cell))
+        cy = int(math.floor((pts[i, 1] - lo[1]) / cell))
+        cz = int(math.floor((pts[i, 2] - lo[2]) / cell))
+        keys[i] = (cx * dims[1] + cy) * dims[2] + cz
+    return keys
+
+
+@_jit
+def _candidates(q0, q1, q2, g_pts, g_keys, lo, cell, dims, r2, buf_i, buf_d):
+    """Grid rows closer than ``sqrt(r2)`` to ``(q0, q1, q2)`` into the buffers (grown
+    when full); returns (count, buf_i, buf_d)."""
+    cx = int(math.floor((q0 - lo[0]) / cell))
+    cy = int(math.floor((q1 - lo[1]) / cell))
+    cz = int(math.floor((q2 - lo[2]) / cell))
+    z0 = max(cz - 1, 0)
+    z1 = min(cz + 1, dims[2] - 1)
+    count = 0
+    if z0 > z1:
+        return count, buf_i, buf_d
+    for x in range(max(cx - 1, 0), min(cx + 1, dims[0] - 1) + 1):
+        for y in range(max(cy - 1, 0), min(cy + 1, dims[1] - 1) + 1):
+            base = (x * dims[1] + y) * dims[2]
+            a = np.searchsorted(g_keys, base + z0)
+            b = np.searchsorted(g_keys, base + z1, side="right")
+            for j in range(a, b):
+                d0 = g_pts[j, 0] - q0
+                d1 = g_pts[j, 1] - q1
+                d2 = g_pts[j, 2] - q2
+                d = d0 * d0 + d1 * d1 + d2 * d2
+                if d < r2:
+                    if count == buf_i.shape[0]:
+                        grown_i = np.empty(2 * count, np.int64)
+                        grown_d = np.empty(2 * count, np.float64)
+                        grown_i[:count] = buf_i
+                        grown_d[:count] = buf_d
+                        buf_i, buf_d = grown_i, grown_d
+                    buf_i[count] = j
+                    buf_d[count] = d
+                    count += 1
+    return count, buf_i, buf_d
+
+
+@_pjit
+def _knn_rows(queries, g_pts, g_order, g_keys, lo, cell, dims, r2, max_nn, out_i, out_d,
+              out_n):
+    """Per query the ``max_nn`` nearest grid points within the radius, nearest first:
+    caller indices in ``out_i``, squared distances in ``out_d``, counts in ``out_n``."""
+    n = queries.shape[0]
+    chunk = 256
+    for c in _prange((n + chunk - 1) // chunk):
+        buf_i = np.empty(max(4 * max_nn, 64), np.int64)
+        buf_d = np.empty(max(4 * max_nn, 64), np.float64)
+        for q in range(c * chunk, min(n, (c + 1) * chunk)):
+            count, buf_i, buf_d = _candidates(queries[q, 0], queries[q, 1], queries[q, 2],
+                                              g_pts, g_keys, lo, cell, dims, r2, buf_i, buf_d)
+            rank = np.argsort(buf_d[:count], kind="mergesort")  # ties: grid order
+            k = min(count, max_nn)
+            for t in range(k):
+                out_i[q, t] = g_order[buf_i[rank[t]]]
+                out_d[q, t] = buf_d[rank[t]]
+            out_n[q] = k
+
+
+def radius_knn(points: np.ndarray, queries: np.ndarray, radius: float,
+               max_nn: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Open3D's hybrid search for every query, in one compiled call (GIL released).
+
+    Args:
+        points: ``(N, 3)`` points searched.
+        queries: ``(Q, 3)`` query points.
+        radius: neighbours are strictly closer than this (m).
+        max_nn: at most this many per query, the nearest.
+
+    Returns:
+        idx ``(Q, max_nn) int64`` indices into ``points`` (nearest first; -1 past the
+        count), d2 ``(Q, max_nn) float64`` squared distances, count ``(Q,) int64``.
+    """
+    grid = Grid(points, radius)
+    return _knn_on(grid, queries, radius, max_nn)
+
+
+def _knn_on(grid: Grid, queries: np.ndarray, radius: float, max_nn: int):
+    q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    idx = np.full((len(q), max_nn), -1, np.int64)
+    d2 = np.zeros((len(q), max_nn), np.float64)
+    count = np.zeros(len(q), np.int64)
+    if len(q) and len(grid.points) and max_nn > 0:
+        with _threads():
+            _knn_rows(q, grid.points, grid.order, grid.keys, grid.lo, grid.cell, grid.dims,
+                      radius * radius, max_nn, idx, d2, count)
+    return idx, d2, count
+
+
+@_pjit
+def _any_rows(queries, g_pts, g_keys, lo, cell, dims, r2, out):
+    n = queries.shape[0]
+    for q in _prange(n):
+        q0, q1, q2 = queries[q, 0], queries[q, 1], queries[q, 2]
+        cx = int(math.floor((q0 - lo[0]) / cell))
+        cy = int(math.floor((q1 - lo[1]) / cell))
+        cz = int(math.floor((q2 - lo[2]) / cell))
+        z0 = max(cz - 1, 0)
+        z1 = min(cz + 1, dims[2] - 1)
+        hit = False
+        if z0 <= z1:
+            for x in range(max(cx - 1, 0), min(cx + 1, dims[0] - 1) + 1):
+                for y in range(max(cy - 1, 0), min(cy + 1, dims[1] - 1) + 1):
+                    base = (x * dims[1] + y) * dims[2]
+                    a = np.searchsorted(g_keys, base + z0)
+                    b = np.searchsorted(g_keys, base + z1, side="right")
+                    for j in range(a, b):
+                        d0 = g_pts[j, 0] - q0
+                        d1 = g_pts[j, 1] - q1
+                        d2 = g_pts[j, 2] - q2
+                        if d0 * d0 + d1 * d1 + d2 * d2 < r2:
+                            hit = True
+                            break
+                    if hit:
+                        break
+                if hit:
+                    break
+        out[q] = hit
+
+
+def within(grid: Grid, queries: np.ndarray) -> np.ndarray:
+    """``(Q,) bool``: some grid point is strictly closer than the grid's cell width."""
+    q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(q), dtype=np.bool_)
+    if len(q) and len(grid.points):
+        with _threads():
+            _any_rows(q, grid.points, grid.keys, grid.lo, grid.cell, grid.dims,
+                      grid.cell * grid.cell, out)
+    return out
+
+
+# --------------------------------------------------------------------------- normals
+
+@_jit
+def _smallest_eigenvector(a00, a01, a02, a11, a12, a22):
+    """Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix.
+
+    The eigenvalue in closed form (trigonometric solution of the characteristic cubic),
+    the vector as the longest cross product of two rows of ``A - lambda I``.
+    """
+    scale = max(abs(a00), abs(a01), abs(a02), abs(a11), abs(a12), abs(a22))
+    if scale == 0.0:
+        return 0.0, 0.0, 1.0
+    a00 /= scale
+    a01 /= scale
+    a02 /= scale
+    a11 /= scale
+    a12 /= scale
+    a22 /= scale
+    off = a01 * a01 + a02 * a02 + a12 * a12
+    if off == 0.0:  # diagonal: the axis of the smallest entry
+        if a00 <= a11 and a00 <= a22:
+            return 1.0, 0.0, 0.0
+        if a11 <= a22:
+            return 0.0, 1.0, 0.0
+        return 0.0, 0.0, 1.0
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+           + a02 * (a01 * a12 - b11 * a02)) / (p * p * p)
+    half = min(1.0, max(-1.0, 0.5 * det))
+    angle = math.acos(half) / 3.0
+    lam = q + 2.0 * p * math.cos(angle + 2.0 * math.pi / 3.0)  # the smallest root
+    m00, m11, m22 = a00 - lam, a11 - lam, a22 - lam
+    # rows (m00, a01, a02), (a01, m11, a12), (a02, a12, m22); their cross products
+    c0 = (a01 * a12 - a02 * m11, a02 * a01 - m00 * a12, m00 * m11 - a01 * a01)
+    c1 = (a01 * m22 - a02 * a12, a02 * a02 - m00 * m22, m00 * a12 - a01 * a02)
+    c2 = (m11 * m22 - a12 * a12, a12 * a02 - a01 * m22, a01 * a12 - m11 * a02)
+    n0 = c0[0] * c0[0] + c0[1] * c0[1] + c0[2] * c0[2]
+    n1 = c1[0] * c1[0] + c1[1] * c1[1] + c1[2] * c1[2]
+    n2 = c2[0] * c2[0] + c2[1] * c2[1] + c2[2] * c2[2]
+    if n0 >= n1 and n0 >= n2:
+        best, norm = c0, n0
+    elif n1 >= n2:
+        best, norm = c1, n1
+    else:
+        best, norm = c2, n2
+    if norm > 1e-30:
+        s = 1.0 / math.sqrt(norm)
+        return best[0] * s, best[1] * s, best[2] * s
+    # rank <= 1: any vector orthogonal to the longest row
+    r0 = (m00, a01, a02)
+    r1 = (a01, m11, a12)
+    r2 = (a02, a12, m22)
+    l0 = r0[0] ** 2 + r0[1] ** 2 + r0[2] ** 2
+    l1 = r1[0] ** 2 + r1[1] ** 2 + r1[2] ** 2
+    l2 = r2[0] ** 2 + r2[1] ** 2 + r2[2] ** 2
+    r = r0 if l0 >= l1 and l0 >= l2 else (r1 if l1 >= l2 else r2)
+    if abs(r[0]) > abs(r[2]):
+        v = (-r[1], r[0], 0.0)
+    else:
+        v = (0.0, -r[2], r[1])
+    vn = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+    if vn == 0.0:
+        return 0.0, 0.0, 1.0
+    return v[0] / vn, v[1] / vn, v[2] / vn
+
+
+@_pjit
+def _normals_rows(pts, idx, count, view, out):
+    for i in _prange(pts.shape[0]):
+        k = count[i]
+        if k < 3:
+            out[i, 0], out[i, 1], out[i, 2] = 0.0, 0.0, 1.0
+        else:
+            m0 = m1 = m2 = 0.0
+            for t in range(k):
+                j = idx[i, t]
+                m0 += pts[j, 0]
+                m1 += pts[j, 1]
+                m2 += pts[j, 2]
+            m0 /= k
+            m1 /= k
+            m2 /= k
+            c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+            for t in range(k):
+                j = idx[i, t]
+                d0, d1, d2 = pts[j, 0] - m0, pts[j, 1] - m1, pts[j, 2] - m2
+                c00 += d0 * d0
+                c01 += d0 * d1
+                c02 += d0 * d2
+                c11 += d1 * d1
+                c12 += d1 * d2
+                c22 += d2 * d2
+            n0, n1, n2 = _smallest_eigenvector(c00, c01, c02, c11, c12, c22)
+            out[i, 0], out[i, 1], out[i, 2] = n0, n1, n2
+        if view.shape[0] == 3:  # towards the viewpoint
+            s = ((view[0] - pts[i, 0]) * out[i, 0] + (view[1] - pts[i, 1]) * out[i, 1]
+                 + (view[2] - pts[i, 2]) * out[i, 2])
+            if s < 0.0:
+                out[i, 0], out[i, 1], out[i, 2] = -out[i, 0], -out[i, 1], -out[i, 2]
+
+
+def normals(points: np.ndarray, radius: float, max_nn: int,
+            viewpoint: np.ndarray | None = None) -> np.ndarray:
+    """``(N, 3) float64`` unit normals from the hybrid neighbourhoods (see module).
+
+    ``viewpoint``: each normal is flipped to face it (Open3D's
+    ``orient_normals_towards_camera_location``); None leaves the sign as computed.
+    """
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    idx, _, count = radius_knn(pts, pts, radius, max_nn)
+    out = np.zeros((len(pts), 3), np.float64)
+    view = np.zeros(0) if viewpoint is None else np.asarray(viewpoint, np.float64).reshape(3)
+    if len(pts):
+        with _threads():
+            _normals_rows(pts, idx, count, view, out)
+    return out
+
+
+# --------------------------------------------------------------------------- FPFH
+
+@_jit
+def _bin(value, lo, width):
+    b = int(math.floor(FPFH_BINS * (value - lo) / width))
+    return min(max(b, 0), FPFH_BINS - 1)
+
+
+@_pjit
+def _spfh_rows(pts, nrm, idx, count, out):
+    for i in _prange(pts.shape[0]):
+        k = count[i]
+        if k <= 1:
+            continue
+        incr = 100.0 / (k - 1)
+        p0, p1, p2 = pts[i, 0], pts[i, 1], pts[i, 2]
+        for t in range(1, k):  # the first is the point itself
+            j = idx[i, t]
+            d0, d1, d2 = pts[j, 0] - p0, pts[j, 1] - p1, pts[j, 2] - p2
+            dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if dist == 0.0:
+                f0 = f1 = f2 = 0.0
+            else:
+                u0, u1, u2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+                w0, w1, w2 = nrm[j, 0], nrm[j, 1], nrm[j, 2]
+                a1 = (u0 * d0 + u1 * d1 + u2 * d2) / dist
+                a2 = (w0 * d0 + w1 * d1 + w2 * d2) / dist
+                if math.acos(min(1.0, abs(a1))) > math.acos(min(1.0, abs(a2))):
+                    u0, u1, u2, w0, w1, w2 = w0, w1, w2, u0, u1, u2  # source: the other end
+                    d0, d1, d2 = -d0, -d1, -d2
+                    f2 = -a2
+                else:
+                    f2 = a1
+                v0 = d1 * u2 - d2 * u1  # v = d x u
+                v1 = d2 * u0 - d0 * u2
+                v2 = d0 * u1 - d1 * u0
+                vn = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+                if vn == 0.0:
+                    f0 = f1 = f2 = 0.0
+                else:
+                    v0, v1, v2 = v0 / vn, v1 / vn, v2 / vn
+                    x0 = u1 * v2 - u2 * v1  # w = u x v
+                    x1 = u2 * v0 - u0 * v2
+                    x2 = u0 * v1 - u1 * v0
+                    f1 = v0 * w0 + v1 * w1 + v2 * w2
+                    f0 = math.atan2(x0 * w0 + x1 * w1 + x2 * w2, u0 * w0 + u1 * w1 + u2 * w2)
+            out[i, _bin(f0, -math.pi, 2.0 * math.pi)] += incr
+            out[i, FPFH_BINS + _bin(f1, -1.0, 2.0)] += incr
+            out[i, 2 * FPFH_BINS + _bin(f2, -1.0, 2.0)] += incr
+
+
+@_pjit
+def _fpfh_rows(spfh, idx, d2, count, out):
+    dims = spfh.shape[1]
+    for i in _prange(spfh.shape[0]):
+        k = count[i]
+        if k <= 1:
+            continue
+        s0 = s1 = s2 = 0.0
+        for t in range(1, k):
+            dist = d2[i, t]
+            if dist == 0.0:
+                continue
+            j = idx[i, t]
+            for b in range(dims):
+                val = spfh[j, b] / dist
+                out[i, b] += val
+                if b < FPFH_BINS:
+                    s0 += val
+                elif b < 2 * FPFH_BINS:
+                    s1 += val
+                else:
+                    s2 += val
+        s0 = 100.0 / s0 if s0 != 0.0 else 0.0
+        s1 = 100.0 / s1 if s1 != 0.0 else 0.0
+        s2 = 100.0 / s2 if s2 != 0.0 else 0.0
+        for b in range(dims):
+            s = s0 if b < FPFH_BINS else (s1 if b < 2 * FPFH_BINS else s2)
+            out[i, b] = out[i, b] * s + spfh[i, b]
+
+
+def fpfh(points: np.ndarray, point_normals: np.ndarray, radius: float,
+         max_nn: int) -> np.ndarray:
+    """``(N, 33) float64`` FPFH of oriented points (see module), GIL released."""
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    nrm = np.ascontiguousarray(point_normals, dtype=np.float64).reshape(-1, 3)
+    idx, d2, count = radius_knn(pts, pts, radius, max_nn)
+    spfh = np.zeros((len(pts), 3 * FPFH_BINS), np.float64)
+    out = np.zeros_like(spfh)
+    if len(pts):
+        with _threads():
+            _spfh_rows(pts, nrm, idx, count, spfh)
+            _fpfh_rows(spfh, idx, d2, count, out)
+    return out
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's disk cache) every kernel on a tiny input."""
+    if not AVAILABLE:
+        return
+    pts = np.random.default_rng(0).random((40, 3))
+    nrm = normals(pts, 0.5, 10, np.zeros(3))
+    normals(pts, 0.5, 10)
+    fpfh(pts, nrm, 0.6, 20)
+    within(Grid(pts, 0.3), pts)

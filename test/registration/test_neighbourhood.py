@@ -1,0 +1,119 @@
+"""The compiled neighbourhood kernels against Open3D: searches, normals, FPFH, overlap,
+and that they let other Python threads run while they work (Open3D does not)."""
+
+import numpy as np
+import open3d as o3d
+import pytest
+import torch
+from synthetic_street import street_scene
+
+from integer_ros.bench.gil import longest_pause
+from integer_ros.config import FPFHConfig
+from integer_ros.registration import neighbourhood as nb
+from integer_ros.registration.fpfh import compute_fpfh, open3d_fpfh
+from integer_ros.registration.preprocess import voxel_downsample
+
+
+@pytest.fixture(scope="module")
+def keypoints() -> np.ndarray:
+    """Keypoints (0.3 m voxels) of a synthetic street: ground, facades, poles, boxes."""
+    pts = street_scene(np.random.default_rng(3)).astype(np.float32)
+    return voxel_downsample(pts, 0.3)[0].astype(np.float64)
+
+
+def test_radius_knn_returns_open3d_hybrid_neighbourhoods(keypoints):
+    tree = o3d.geometry.KDTreeFlann(o3d.geometry.PointCloud(
+        o3d.utility.Vector3dVector(keypoints)))
+    idx, d2, count = nb.radius_knn(keypoints, keypoints, 1.5, 40)
+    assert idx.shape == (len(keypoints), 40) and count.max() == 40 and count.min() >= 1
+    for i in range(0, len(keypoints), 23):
+        k, ref, ref_d2 = tree.search_hybrid_vector_3d(keypoints[i], 1.5, 40)
+        assert count[i] == k
+        assert set(idx[i, :k]) == set(ref)
+        np.testing.assert_allclose(d2[i, :k], np.asarray(ref_d2), atol=1e-9)
+        assert np.all(np.diff(d2[i, :k]) >= 0) and idx[i, 0] == i  # nearest first: itself
+        assert np.all(idx[i, k:] == -1)
+
+
+def test_radius_knn_of_queries_outside_the_points():
+    pts = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
+    queries = np.array([[0.2, 0, 0], [50.0, -50, 9], [-3.0, 0, 0], [0.0, 0, 0.99]])
+    idx, d2, count = nb.radius_knn(pts, queries, 1.0, 5)
+    assert count.tolist() == [2, 0, 0, 1]
+    assert idx[0, :2].tolist() == [0, 1] and np.allclose(d2[0, :2], [0.04, 0.64])
+    empty = nb.radius_knn(np.zeros((0, 3)), queries, 1.0, 5)[2]
+    assert empty.tolist() == [0, 0, 0, 0]
+    with pytest.raises(ValueError, match="radius"):
+        nb.radius_knn(pts, queries, 0.0, 5)
+
+
+def test_normals_are_open3d_normals_turned_to_the_viewpoint(keypoints):
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(keypoints))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=1.0, max_nn=30))
+    pc.orient_normals_towards_camera_location(np.zeros(3))
+    ref = np.asarray(pc.normals)
+    ours = nb.normals(keypoints, 1.0, 30, viewpoint=np.zeros(3))
+    np.testing.assert_allclose(np.linalg.norm(ours, axis=1), 1.0, atol=1e-9)
+    dots = (ref * ours).sum(axis=1)
+    assert np.mean(dots > 1 - 1e-6) > 0.999, np.sort(dots)[:5]
+    assert np.all(((-keypoints) * ours).sum(axis=1) >= -1e-9)  # faces the sensor
+
+
+def test_normals_of_a_plane_and_of_isolated_points():
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.uniform(-3, 3, (500, 2)), np.zeros(500)] @ np.array(
+        [[1.0, 0, 0], [0, 0.6, 0.8], [0, -0.8, 0.6]])  # tilted plane, normal (0, -.8, .6)
+    n = nb.normals(plane, 1.0, 30)
+    np.testing.assert_allclose(np.abs(n @ np.array([0.0, -0.8, 0.6])), 1.0, atol=1e-9)
+    far = np.array([[0.0, 0, 0], [10.0, 0, 0], [0, 10.0, 0]])
+    assert np.array_equal(nb.normals(far, 1.0, 30), np.tile([0.0, 0, 1], (3, 1)))
+
+
+def test_fpfh_matches_open3d(keypoints):
+    cfg = FPFHConfig()
+    kp = keypoints.astype(np.float32)
+    ours = compute_fpfh(kp, cfg)[1]
+    ref = open3d_fpfh(voxel_downsample(kp, cfg.voxel_size)[0], cfg)
+    assert ours.shape == ref.shape == (len(kp), 33)
+    diff = np.abs(ours - ref)
+    # the first two angles agree; the third changes sign where a pair's two normal
+    # angles tie to rounding (that comparison picks which end is the source; flat
+    # ground ties in most pairs), which moves weight between its bins, nothing else
+    assert np.mean(diff[:, :22].max(axis=1) < 1e-3) > 0.99
+    assert diff.mean() < 0.01, diff.mean()
+    sums = ours.reshape(-1, 3, 11).sum(axis=2)
+    np.testing.assert_allclose(sums[sums.min(axis=1) > 0], 200.0, rtol=1e-4)  # 100 + 100
+
+
+def test_fpfh_of_isolated_points_is_zero():
+    pts = np.array([[0.0, 0, 0], [10.0, 0, 0], [0, 10.0, 0]])
+    out = nb.fpfh(pts, np.tile([0.0, 0, 1], (3, 1)), 1.0, 10)
+    assert out.shape == (3, 33) and not out.any()
+
+
+def test_within_matches_open3d_distances(keypoints):
+    rng = np.random.default_rng(1)
+    queries = keypoints[::3] + rng.normal(0, 0.5, (len(keypoints[::3]), 3))
+    grid = nb.Grid(keypoints, 0.6)
+    ref = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(queries))
+                     .compute_point_cloud_distance(o3d.geometry.PointCloud(
+                         o3d.utility.Vector3dVector(keypoints)))) < 0.6
+    assert 0.1 < ref.mean() < 0.9  # both outcomes occur
+    assert np.array_equal(nb.within(grid, queries), ref)
+
+
+def test_kernels_let_other_threads_run_and_open3d_does_not(keypoints):
+    cloud = np.concatenate([keypoints + [dx, 0, 0] for dx in (0.0, 0.1, 0.2)])
+    cfg = FPFHConfig()
+    torch_threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # one numba thread: the ticker has a core of its own
+    try:
+        nb.warm_up()
+        normals = nb.normals(cloud, cfg.normal_radius, cfg.normal_max_nn, np.zeros(3))
+        ours, our_gap = longest_pause(lambda: nb.fpfh(cloud, normals, cfg.feature_radius,
+                                                       cfg.feature_max_nn))
+        theirs, their_gap = longest_pause(lambda: open3d_fpfh(cloud, cfg))
+    finally:
+        torch.set_num_threads(torch_threads)
+    assert their_gap > 0.9 * theirs  # the control: Open3D holds the GIL throughout
+    assert ours > 0.05 and our_gap < 0.5 * ours, (ours, our_gap)
