@@ -6,9 +6,9 @@ thread of the process runs Python, so a node's executor cannot take the next clo
 DDS and a second pipeline stage stalls (``integer-ros bench --sections gil`` measures
 the longest hold).  These numba kernels (``nogil``) compute the same things:
 
-- the neighbourhood of a query is what Open3D's hybrid search returns: the ``max_nn``
-  nearest points strictly closer than the radius, nearest first, the query itself
-  included when it is one of the points;
+- the neighbourhood of a query is the set Open3D's hybrid search returns: the ``max_nn``
+  nearest points strictly closer than the radius, the query itself included when it is
+  one of the points (Open3D sorts them by distance; nothing here needs the order);
 - a normal is the eigenvector of the smallest eigenvalue of the neighbourhood's
   covariance (three neighbours at least, else ``(0, 0, 1)``), turned towards a viewpoint;
 - FPFH is Rusu et al.'s: per point a simplified histogram (SPFH) of the pair angles to
@@ -125,28 +125,28 @@ def _candidates(q0, q1, q2, g_pts, g_keys, lo, cell, dims, r2, buf_i, buf_d):
             base = (x * dims[1] + y) * dims[2]
             a = np.searchsorted(g_keys, base + z0)
             b = np.searchsorted(g_keys, base + z1, side="right")
-            for j in range(a, b):
+            if count + (b - a) > buf_i.shape[0]:  # room for every row of the range
+                size = 2 * (count + (b - a))
+                grown_i = np.empty(size, np.int64)
+                grown_d = np.empty(size, np.float64)
+                grown_i[:count] = buf_i[:count]
+                grown_d[:count] = buf_d[:count]
+                buf_i, buf_d = grown_i, grown_d
+            for j in range(a, b):  # branch-free: every row is written, the near ones kept
                 d0 = g_pts[j, 0] - q0
                 d1 = g_pts[j, 1] - q1
                 d2 = g_pts[j, 2] - q2
                 d = d0 * d0 + d1 * d1 + d2 * d2
-                if d < r2:
-                    if count == buf_i.shape[0]:
-                        grown_i = np.empty(2 * count, np.int64)
-                        grown_d = np.empty(2 * count, np.float64)
-                        grown_i[:count] = buf_i
-                        grown_d[:count] = buf_d
-                        buf_i, buf_d = grown_i, grown_d
-                    buf_i[count] = j
-                    buf_d[count] = d
-                    count += 1
+                buf_i[count] = j
+                buf_d[count] = d
+                count += d < r2
     return count, buf_i, buf_d
 
 
 @_pjit
 def _knn_rows(queries, g_pts, g_order, g_keys, lo, cell, dims, r2, max_nn, out_i, out_d,
               out_n):
-    """Per query the ``max_nn`` nearest grid points within the radius, nearest first:
+    """Per query the ``max_nn`` nearest grid points within the radius, in grid order:
     caller indices in ``out_i``, squared distances in ``out_d``, counts in ``out_n``."""
     n = queries.shape[0]
     chunk = 256
@@ -156,11 +156,26 @@ def _knn_rows(queries, g_pts, g_order, g_keys, lo, cell, dims, r2, max_nn, out_i
         for q in range(c * chunk, min(n, (c + 1) * chunk)):
             count, buf_i, buf_d = _candidates(queries[q, 0], queries[q, 1], queries[q, 2],
                                               g_pts, g_keys, lo, cell, dims, r2, buf_i, buf_d)
-            rank = np.argsort(buf_d[:count], kind="mergesort")  # ties: grid order
-            k = min(count, max_nn)
-            for t in range(k):
-                out_i[q, t] = g_order[buf_i[rank[t]]]
-                out_d[q, t] = buf_d[rank[t]]
+            if count <= max_nn:
+                for t in range(count):
+                    out_i[q, t] = g_order[buf_i[t]]
+                    out_d[q, t] = buf_d[t]
+                out_n[q] = count
+                continue
+            cut = np.partition(buf_d[:count], max_nn - 1)[max_nn - 1]  # the max_nn-th
+            k = 0
+            for t in range(count):  # nearer than the cut, then ties at it (grid order)
+                if buf_d[t] < cut:
+                    out_i[q, k] = g_order[buf_i[t]]
+                    out_d[q, k] = buf_d[t]
+                    k += 1
+            for t in range(count):
+                if k == max_nn:
+                    break
+                if buf_d[t] == cut:
+                    out_i[q, k] = g_order[buf_i[t]]
+                    out_d[q, k] = buf_d[t]
+                    k += 1
             out_n[q] = k
 
 
@@ -175,8 +190,9 @@ def radius_knn(points: np.ndarray, queries: np.ndarray, radius: float,
         max_nn: at most this many per query, the nearest.
 
     Returns:
-        idx ``(Q, max_nn) int64`` indices into ``points`` (nearest first; -1 past the
-        count), d2 ``(Q, max_nn) float64`` squared distances, count ``(Q,) int64``.
+        idx ``(Q, max_nn) int64`` indices into ``points`` (in no particular order; -1
+        past the count), d2 ``(Q, max_nn) float64`` their squared distances, count
+        ``(Q,) int64``.
     """
     grid = Grid(points, radius)
     return _knn_on(grid, queries, radius, max_nn)
@@ -370,10 +386,12 @@ def _spfh_rows(pts, nrm, idx, count, out):
         k = count[i]
         if k <= 1:
             continue
-        incr = 100.0 / (k - 1)
+        incr = 100.0 / (k - 1)  # the point itself is one of its neighbours
         p0, p1, p2 = pts[i, 0], pts[i, 1], pts[i, 2]
-        for t in range(1, k):  # the first is the point itself
+        for t in range(k):
             j = idx[i, t]
+            if j == i:
+                continue
             d0, d1, d2 = pts[j, 0] - p0, pts[j, 1] - p1, pts[j, 2] - p2
             dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if dist == 0.0:
@@ -383,7 +401,7 @@ def _spfh_rows(pts, nrm, idx, count, out):
                 w0, w1, w2 = nrm[j, 0], nrm[j, 1], nrm[j, 2]
                 a1 = (u0 * d0 + u1 * d1 + u2 * d2) / dist
                 a2 = (w0 * d0 + w1 * d1 + w2 * d2) / dist
-                if math.acos(min(1.0, abs(a1))) > math.acos(min(1.0, abs(a2))):
+                if abs(a1) < abs(a2):  # acos(|a1|) > acos(|a2|): acos falls
                     u0, u1, u2, w0, w1, w2 = w0, w1, w2, u0, u1, u2  # source: the other end
                     d0, d1, d2 = -d0, -d1, -d2
                     f2 = -a2
@@ -415,9 +433,9 @@ def _fpfh_rows(spfh, idx, d2, count, out):
         if k <= 1:
             continue
         s0 = s1 = s2 = 0.0
-        for t in range(1, k):
+        for t in range(k):
             dist = d2[i, t]
-            if dist == 0.0:
+            if dist == 0.0:  # the point itself (and any duplicate)
                 continue
             j = idx[i, t]
             for b in range(dims):

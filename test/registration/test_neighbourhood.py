@@ -29,9 +29,9 @@ def test_radius_knn_returns_open3d_hybrid_neighbourhoods(keypoints):
     for i in range(0, len(keypoints), 23):
         k, ref, ref_d2 = tree.search_hybrid_vector_3d(keypoints[i], 1.5, 40)
         assert count[i] == k
-        assert set(idx[i, :k]) == set(ref)
-        np.testing.assert_allclose(d2[i, :k], np.asarray(ref_d2), atol=1e-9)
-        assert np.all(np.diff(d2[i, :k]) >= 0) and idx[i, 0] == i  # nearest first: itself
+        assert set(idx[i, :k]) == set(ref) and i in idx[i, :k]
+        np.testing.assert_allclose(np.sort(d2[i, :k]), np.asarray(ref_d2), atol=1e-9)
+        assert np.allclose(d2[i, :k], ((keypoints[idx[i, :k]] - keypoints[i]) ** 2).sum(1))
         assert np.all(idx[i, k:] == -1)
 
 
@@ -40,7 +40,7 @@ def test_radius_knn_of_queries_outside_the_points():
     queries = np.array([[0.2, 0, 0], [50.0, -50, 9], [-3.0, 0, 0], [0.0, 0, 0.99]])
     idx, d2, count = nb.radius_knn(pts, queries, 1.0, 5)
     assert count.tolist() == [2, 0, 0, 1]
-    assert idx[0, :2].tolist() == [0, 1] and np.allclose(d2[0, :2], [0.04, 0.64])
+    assert sorted(idx[0, :2].tolist()) == [0, 1] and np.allclose(sorted(d2[0, :2]), [0.04, 0.64])
     empty = nb.radius_knn(np.zeros((0, 3)), queries, 1.0, 5)[2]
     assert empty.tolist() == [0, 0, 0, 0]
     with pytest.raises(ValueError, match="radius"):
