@@ -115,5 +115,7 @@ def test_kernels_let_other_threads_run_and_open3d_does_not(keypoints):
         theirs, their_gap = longest_pause(lambda: open3d_fpfh(cloud, cfg))
     finally:
         torch.set_num_threads(torch_threads)
-    assert their_gap > 0.9 * theirs  # the control: Open3D holds the GIL throughout
-    assert ours > 0.05 and our_gap < 0.5 * ours, (ours, our_gap)
+    # the control: Open3D holds the GIL for most of the call (its compute_fpfh_feature
+    # throughout; the ticker gets in only between the calls of open3d_fpfh)
+    assert their_gap > 0.6 * theirs, (theirs, their_gap)
+    assert ours > 0.05 and our_gap < 0.25 * ours, (ours, our_gap)
