@@ -132,11 +132,12 @@ class Registrator:
         long-running caller's first scan does not pay for it (seconds on a new machine)."""
         from integer_ros.model.sparse import kernels
         from integer_ros.registration import neighbourhood
-        from integer_ros.registration.sc2pcr import bits, consensus_kernel
+        from integer_ros.registration.sc2pcr import bits, consensus_kernel, upper
 
         kernels.warm_up()
         neighbourhood.warm_up()
         bits.warm_up()
+        upper.warm_up()
         consensus_kernel.warm_up()
 
     # ------------------------------------------------------------------ weights

@@ -214,13 +214,20 @@ def second_order_top(rows: torch.Tensor, col_bits: np.ndarray, k: int
     Returns:
         ``(S, k) float32`` counts, descending per row, and ``(S, k) int64`` their columns.
     """
-    s, n = rows.shape
+    return second_order_top_bits(_pack_rows(np.ascontiguousarray(rows.numpy())), col_bits,
+                                 rows.shape[1], k)
+
+
+def second_order_top_bits(row_bits: np.ndarray, col_bits: np.ndarray, n: int, k: int
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`second_order_top` of the seeds' rows given packed: ``(S, words(n)) uint64``
+    (for the symmetric compatibility, the seeds' rows of ``col_bits``)."""
     if not 1 <= k <= n:
         raise ValueError(f"k must be in [1, {n}], got {k}")
-    row_bits = _pack_rows(np.ascontiguousarray(rows.numpy()))
+    s = row_bits.shape[0]
     vals = np.empty((s, k), np.float32)
     idx = np.empty((s, k), np.int64)
-    _second_order_top(row_bits, col_bits, n, vals, idx)
+    _second_order_top(np.ascontiguousarray(row_bits), col_bits, n, vals, idx)
     return torch.from_numpy(vals), torch.from_numpy(idx)
 
 

@@ -30,7 +30,7 @@ import torch
 
 from integer_ros.config import SC2PCRConfig
 from integer_ros.registration.matching import sample_indices
-from integer_ros.registration.sc2pcr import bits, consensus_kernel
+from integer_ros.registration.sc2pcr import bits, consensus_kernel, upper
 from integer_ros.registration.sc2pcr.compatibility import (
     _gather,
     compatibility,
@@ -333,13 +333,20 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     n = len(src)
     device, kernel = src.device, sc2_kernel(src.device)
     # int8: a separate 0/1 matrix is written with the soft one; bits: the packed columns
-    # are; float32: the soft matrix itself is rounded up in place after the eigenvector
+    # are, with the soft matrix's upper triangle (upper.py); float32: the soft matrix
+    # itself is rounded up in place after the eigenvector
     hard = _workspace.matrix("hard", n, torch.int8, device) if kernel == "int8" else None
     col_bits = _workspace.col_bits(n) if kernel == "bits" else None
-    soft = compatibility(src, tgt, cfg.d_thr, hard=hard, col_bits=col_bits,
-                         out=_workspace.matrix("soft", n, torch.float32, device))  # (N, N)
-    clock.lap("compatibility")
-    scores = leading_eigenvector(soft, cfg.power_iters, cfg.power_tol)  # (N,)
+    buffer = _workspace.matrix("soft", n, torch.float32, device)
+    if col_bits is not None:  # compiled: the upper triangle and all the packed columns
+        tri = buffer.view(-1)[:upper.triangle_size(n)]
+        soft = upper.soft_upper(src, tgt, cfg.d_thr, tri, col_bits)  # (N (N + 1) / 2,)
+        clock.lap("compatibility")
+        scores = upper.leading_eigenvector_upper(soft, n, cfg.power_iters, cfg.power_tol)
+    else:
+        soft = compatibility(src, tgt, cfg.d_thr, hard=hard, out=buffer)  # (N, N)
+        clock.lap("compatibility")
+        scores = leading_eigenvector(soft, cfg.power_iters, cfg.power_tol)  # (N,)
     clock.lap("eigenvector")
     if kernel == "float32":
         hard = hard_compatibility_(soft)  # (N, N); soft is spent
@@ -348,8 +355,9 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     clock.lap("seeds")
     if col_bits is not None:  # compiled: stage-1 sets straight from the popcounts,
         with bits.threads(torch.get_num_threads()):  # then stage 2 and weights per seed
-            _, first = bits.second_order_top(soft.index_select(0, seeds), col_bits,
-                                             min(cfg.k1, n))  # (S, k1)
+            # the seeds' rows are their columns (C is symmetric)
+            _, first = bits.second_order_top_bits(col_bits[seeds.numpy()], col_bits, n,
+                                                  min(cfg.k1, n))  # (S, k1)
             del soft
             clock.lap("sc2")
             members, weights = consensus_kernel.consensus(
