@@ -59,14 +59,17 @@ def _nearest(query: torch.Tensor, base: torch.Tensor, k: int) -> tuple[torch.Ten
     # precise for large non-negative histograms (FPFH) too.
     mean = base.mean(dim=0)
     base_c = base - mean  # (M, C)
-    # argmin ||q - b||^2 = argmax (q.b - ||b||^2 / 2): one matmul per chunk, no (N, M, C).
-    half_sq = 0.5 * (base_c * base_c).sum(dim=1)  # (M,)
+    # argmin ||q - b||^2 = argmax (q.b - ||b||^2 / 2) = argmax [q, 1] . [b, -||b||^2 / 2]:
+    # one matmul per chunk with the offset as a last column, no (N, M, C), no pass over
+    # the scores to subtract it
+    half_sq = 0.5 * (base_c * base_c).sum(dim=1, keepdim=True)  # (M, 1)
+    base_aug = torch.cat([base_c, -half_sq], dim=1)  # (M, C + 1)
+    query_aug = torch.cat([query - mean, torch.ones_like(query[:, :1])], dim=1)  # (N, C + 1)
     rows = max(1, _CHUNK_ELEMENTS // max(1, len(base)))
     idx_parts, dist_parts = [], []
     for start in range(0, len(query), rows):
         q = query[start:start + rows]  # (n, C)
-        score = (q - mean) @ base_c.T  # (n, M)
-        score -= half_sq
+        score = query_aug[start:start + rows] @ base_aug.T  # (n, M)
         # k = 1: max is 2.4x faster than topk here (5000 x 5000, 2 threads) and picks
         # the same row (the first of equal maxima)
         idx = (score.max(dim=1, keepdim=True).indices if k == 1
