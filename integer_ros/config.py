@@ -98,7 +98,7 @@ class SC2PCRConfig:
 
 @dataclass
 class FPFHConfig:
-    """Classical features (Open3D FPFH) for the fallback and baseline paths."""
+    """Classical features (FPFH) for the fallback and baseline paths."""
 
     voxel_size: float = 0.3  # not given: same grid as the learned path
     normal_radius: float = 1.0  # not given: ~3 voxels, enough neighbours on LiDAR rings

@@ -3,8 +3,8 @@
 Methods (all through :class:`~integer_ros.registration.registrator.Registrator`, so each one is what
 ``integer-ros evaluate --compare`` scores):
 
-  fpfh+ransac     Open3D FPFH + feature RANSAC (100k iterations, the reference baseline)
-  fpfh+sc2pcr     Open3D FPFH + SC2-PCR
+  fpfh+ransac     FPFH + Open3D's feature RANSAC (100k iterations, the reference baseline)
+  fpfh+sc2pcr     FPFH + SC2-PCR
   learned+sc2pcr  the student network (shipped weights, else random: see ``weights``)
 
 Pairs 5-10 m apart: real KITTI frames ``REAL_GAP`` apart (~0.75 m per frame, no ground
@@ -95,7 +95,7 @@ def run(args: BenchOptions) -> dict:
     devs = devices()
     rows = []
     for method in METHODS:
-        # Open3D's FPFH and RANSAC run on the CPU whatever the torch device
+        # FPFH and Open3D's RANSAC run on the CPU whatever the torch device
         row_devs = devs if method != "fpfh-ransac" else ["cpu"]
         rows.append({"method": ROW_NAMES[method],
                      **{d: bench_method(method, d, clouds, picks, args.repeats)
