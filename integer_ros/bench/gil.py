@@ -83,12 +83,11 @@ def run(args: BenchOptions) -> dict:
     from integer_ros.registration.overlap import above_ground, overlap_scorer
     from integer_ros.registration.preprocess import voxel_downsample
 
-    available = frame_count(args.scan_source)
-    frames = [f for k in range(args.repeats + 1) for f in consecutive(k, 1, available)]
-    data = load_scans(args.scan_source, frames)
+    # one consecutive pair: every row repeats the same step on it
+    data = load_scans(args.scan_source, list(consecutive(0, 1, frame_count(args.scan_source))))
     clouds = [resize(c, args.points) for c in data.clouds]
     reg, weights = bench_registrator("cpu", method="auto",
-                                     overrides=[f"model.num_threads={max(1, args.threads)}"]
+                                     overrides=[f"model.num_threads={args.threads}"]
                                      if args.threads else [])
     cfg, radius = FPFHConfig(), reg.cfg.sc2pcr.inlier_threshold
     src = voxel_downsample(clouds[0], cfg.voxel_size)[0]
@@ -96,8 +95,7 @@ def run(args: BenchOptions) -> dict:
     src64, tgt64 = src.astype(np.float64), tgt.astype(np.float64)
     ground = src64[above_ground(src64, reg.cfg.registration.overlap_height)]
     r_norm = 3.0 * reg.cfg.data.voxel_size  # the degeneracy check's normals
-    nb.warm_up()
-    rows = [
+    rows = [  # each row's first call is untimed: compilation, allocations
         _row("normals, Open3D", lambda: _open3d_normals(src64, r_norm, 30), args.repeats),
         _row("normals, compiled", lambda: nb.normals(src64, r_norm, 30), args.repeats),
         _row("FPFH, Open3D", lambda: open3d_fpfh(src, cfg), args.repeats),
@@ -107,7 +105,7 @@ def run(args: BenchOptions) -> dict:
         _row("overlap score, compiled",
              lambda: overlap_scorer(src64, tgt64, radius)(np.eye(4)), args.repeats),
     ]
-    described = [reg.describe(c) for c in clouds[:2]]
+    described = [reg.describe(c) for c in clouds]
     rows.append(_row("describe (learned), one scan", lambda: reg.describe(clouds[0]),
                      args.repeats))
     rows.append(_row("register_features (auto), one pair",

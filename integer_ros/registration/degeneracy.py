@@ -30,8 +30,5 @@ def constraint_ratio(points: np.ndarray, radius: float, max_nn: int = 30) -> flo
     if len(pts) < 3:
         return 0.0
     normals = neighbourhood.normals(pts, radius, max_nn)  # (N, 3) unit; GIL released
-    normals = normals[np.isfinite(normals).all(axis=1)]
-    if len(normals) == 0:
-        return 0.0
     eig = np.linalg.eigvalsh(normals.T @ normals / len(normals))  # ascending
     return float(eig[0] / eig[-1]) if eig[-1] > 0 else 0.0

@@ -98,33 +98,49 @@ class Grid:
 
 
 @_jit
+def _cell(x, y, z, lo, cell):
+    """The grid cell ``(cx, cy, cz)`` of a point."""
+    return (int(math.floor((x - lo[0]) / cell)), int(math.floor((y - lo[1]) / cell)),
+            int(math.floor((z - lo[2]) / cell)))
+
+
+@_jit
 def _cell_keys(pts, lo, cell, dims):
     keys = np.empty(pts.shape[0], np.int64)
     for i in range(pts.shape[0]):
-        cx = int(math.floor((pts[i, 0] - lo[0]) / cell))
-        cy = int(math.floor((pts[i, 1] - lo[1]) / cell))
-        cz = int(math.floor((pts[i, 2] - lo[2]) / cell))
+        cx, cy, cz = _cell(pts[i, 0], pts[i, 1], pts[i, 2], lo, cell)
         keys[i] = (cx * dims[1] + cy) * dims[2] + cz
     return keys
+
+
+@_jit
+def _near_cells(c, size):
+    """The cells ``c - 1 .. c + 1`` that lie in ``0 .. size - 1``, as ``range`` bounds."""
+    return max(c - 1, 0), min(c + 1, size - 1) + 1
+
+
+@_jit
+def _rows_of_column(x, y, z0, z1, g_keys, dims):
+    """Row range ``(a, b)`` of the cells ``(x, y, z0 .. z1)``: one range of the sorted keys."""
+    base = (x * dims[1] + y) * dims[2]
+    return (np.searchsorted(g_keys, base + z0),
+            np.searchsorted(g_keys, base + z1, side="right"))
 
 
 @_jit
 def _candidates(q0, q1, q2, g_pts, g_keys, lo, cell, dims, r2, buf_i, buf_d):
     """Grid rows closer than ``sqrt(r2)`` to ``(q0, q1, q2)`` into the buffers (grown
     when full); returns (count, buf_i, buf_d)."""
-    cx = int(math.floor((q0 - lo[0]) / cell))
-    cy = int(math.floor((q1 - lo[1]) / cell))
-    cz = int(math.floor((q2 - lo[2]) / cell))
-    z0 = max(cz - 1, 0)
-    z1 = min(cz + 1, dims[2] - 1)
     count = 0
-    if z0 > z1:
+    cx, cy, cz = _cell(q0, q1, q2, lo, cell)
+    x0, x1 = _near_cells(cx, dims[0])
+    y0, y1 = _near_cells(cy, dims[1])
+    z0, z1 = _near_cells(cz, dims[2])
+    if z0 >= z1:
         return count, buf_i, buf_d
-    for x in range(max(cx - 1, 0), min(cx + 1, dims[0] - 1) + 1):
-        for y in range(max(cy - 1, 0), min(cy + 1, dims[1] - 1) + 1):
-            base = (x * dims[1] + y) * dims[2]
-            a = np.searchsorted(g_keys, base + z0)
-            b = np.searchsorted(g_keys, base + z1, side="right")
+    for x in range(x0, x1):
+        for y in range(y0, y1):
+            a, b = _rows_of_column(x, y, z0, z1 - 1, g_keys, dims)
             if count + (b - a) > buf_i.shape[0]:  # room for every row of the range
                 size = 2 * (count + (b - a))
                 grown_i = np.empty(size, np.int64)
@@ -195,10 +211,6 @@ def radius_knn(points: np.ndarray, queries: np.ndarray, radius: float,
         ``(Q,) int64``.
     """
     grid = Grid(points, radius)
-    return _knn_on(grid, queries, radius, max_nn)
-
-
-def _knn_on(grid: Grid, queries: np.ndarray, radius: float, max_nn: int):
     q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
     idx = np.full((len(q), max_nn), -1, np.int64)
     d2 = np.zeros((len(q), max_nn), np.float64)
@@ -210,35 +222,32 @@ def _knn_on(grid: Grid, queries: np.ndarray, radius: float, max_nn: int):
     return idx, d2, count
 
 
+@_jit
+def _near_any(q0, q1, q2, g_pts, g_keys, lo, cell, dims, r2):
+    """Whether some grid point is closer than ``sqrt(r2)`` to ``(q0, q1, q2)``."""
+    cx, cy, cz = _cell(q0, q1, q2, lo, cell)
+    x0, x1 = _near_cells(cx, dims[0])
+    y0, y1 = _near_cells(cy, dims[1])
+    z0, z1 = _near_cells(cz, dims[2])
+    if z0 >= z1:
+        return False
+    for x in range(x0, x1):
+        for y in range(y0, y1):
+            a, b = _rows_of_column(x, y, z0, z1 - 1, g_keys, dims)
+            for j in range(a, b):
+                d0 = g_pts[j, 0] - q0
+                d1 = g_pts[j, 1] - q1
+                d2 = g_pts[j, 2] - q2
+                if d0 * d0 + d1 * d1 + d2 * d2 < r2:
+                    return True
+    return False
+
+
 @_pjit
 def _any_rows(queries, g_pts, g_keys, lo, cell, dims, r2, out):
-    n = queries.shape[0]
-    for q in _prange(n):
-        q0, q1, q2 = queries[q, 0], queries[q, 1], queries[q, 2]
-        cx = int(math.floor((q0 - lo[0]) / cell))
-        cy = int(math.floor((q1 - lo[1]) / cell))
-        cz = int(math.floor((q2 - lo[2]) / cell))
-        z0 = max(cz - 1, 0)
-        z1 = min(cz + 1, dims[2] - 1)
-        hit = False
-        if z0 <= z1:
-            for x in range(max(cx - 1, 0), min(cx + 1, dims[0] - 1) + 1):
-                for y in range(max(cy - 1, 0), min(cy + 1, dims[1] - 1) + 1):
-                    base = (x * dims[1] + y) * dims[2]
-                    a = np.searchsorted(g_keys, base + z0)
-                    b = np.searchsorted(g_keys, base + z1, side="right")
-                    for j in range(a, b):
-                        d0 = g_pts[j, 0] - q0
-                        d1 = g_pts[j, 1] - q1
-                        d2 = g_pts[j, 2] - q2
-                        if d0 * d0 + d1 * d1 + d2 * d2 < r2:
-                            hit = True
-                            break
-                    if hit:
-                        break
-                if hit:
-                    break
-        out[q] = hit
+    for q in _prange(queries.shape[0]):
+        out[q] = _near_any(queries[q, 0], queries[q, 1], queries[q, 2], g_pts, g_keys, lo,
+                           cell, dims, r2)
 
 
 def within(grid: Grid, queries: np.ndarray) -> np.ndarray:

@@ -4,7 +4,6 @@ and that they let other Python threads run while they work (Open3D does not)."""
 import numpy as np
 import open3d as o3d
 import pytest
-import torch
 from synthetic_street import street_scene
 
 from integer_ros.bench.gil import longest_pause
@@ -102,19 +101,15 @@ def test_within_matches_open3d_distances(keypoints):
     assert np.array_equal(nb.within(grid, queries), ref)
 
 
-def test_kernels_let_other_threads_run_and_open3d_does_not(keypoints):
+def test_kernels_let_other_threads_run_and_open3d_does_not(keypoints, one_torch_thread):
+    # one torch thread, so one numba thread: the ticker has a core of its own
     cloud = np.concatenate([keypoints + [dx, 0, 0] for dx in (0.0, 0.1, 0.2)])
     cfg = FPFHConfig()
-    torch_threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # one numba thread: the ticker has a core of its own
-    try:
-        nb.warm_up()
-        normals = nb.normals(cloud, cfg.normal_radius, cfg.normal_max_nn, np.zeros(3))
-        ours, our_gap = longest_pause(lambda: nb.fpfh(cloud, normals, cfg.feature_radius,
-                                                       cfg.feature_max_nn))
-        theirs, their_gap = longest_pause(lambda: open3d_fpfh(cloud, cfg))
-    finally:
-        torch.set_num_threads(torch_threads)
+    nb.warm_up()
+    normals = nb.normals(cloud, cfg.normal_radius, cfg.normal_max_nn, np.zeros(3))
+    ours, our_gap = longest_pause(lambda: nb.fpfh(cloud, normals, cfg.feature_radius,
+                                                   cfg.feature_max_nn))
+    theirs, their_gap = longest_pause(lambda: open3d_fpfh(cloud, cfg))
     # the control: Open3D holds the GIL for most of the call (its compute_fpfh_feature
     # throughout; the ticker gets in only between the calls of open3d_fpfh)
     assert their_gap > 0.6 * theirs, (theirs, their_gap)

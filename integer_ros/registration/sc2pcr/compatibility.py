@@ -131,16 +131,21 @@ def leading_eigenvector(M: torch.Tensor, iters: int = 20, tol: float = 0.0) -> t
         ``(..., N)`` unit-norm vectors (non-negative for non-negative M).
     """
     v = torch.ones(*M.shape[:-1], 1, dtype=M.dtype, device=M.device)  # (..., N, 1)
-    v = v / (M.shape[-1] ** 0.5)
+    return power_iteration(lambda u: M @ u, v / (M.shape[-1] ** 0.5), iters, tol)[..., 0]
+
+
+def power_iteration(times, v: torch.Tensor, iters: int, tol: float) -> torch.Tensor:
+    """The steps of :func:`leading_eigenvector` from ``v`` (``(..., N, 1)``), with the
+    matrix given as its product ``times(u) = M @ u`` (the packed triangle's: upper.py)."""
     for _ in range(iters):
-        nxt = M @ v
+        nxt = times(v)
         nxt = nxt / (torch.linalg.vector_norm(nxt, dim=-2, keepdim=True) + 1e-6)
         # The check costs one reduction: cheap next to a pass over M.
         done = tol > 0 and bool((nxt - v).abs().max() <= tol * nxt.abs().max())
         v = nxt
         if done:
             break
-    return v[..., 0]
+    return v
 
 
 def second_order_compatibility(hard: torch.Tensor, seeds: torch.Tensor) -> torch.Tensor:

@@ -214,7 +214,8 @@ def _hard_dtype(device: torch.device) -> torch.dtype:
 
 
 class _Workspace(threading.local):
-    """Per-thread CPU buffers for the two (N, N) matrices, kept between calls.
+    """Per-thread CPU buffers for the (N, N) matrices (or the soft one's packed upper
+    triangle, upper.py), kept between calls.
 
     A fresh 256 MB matrix (N = 8000) costs about 60 ms of page faults on first touch,
     as much as computing it; a registration node calls with the same N every scan.
@@ -234,15 +235,20 @@ class _Workspace(threading.local):
         out.fill(0)
         return out
 
-    def matrix(self, name: str, n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    def flat(self, name: str, size: int, dtype: torch.dtype,
+             device: torch.device) -> torch.Tensor:
+        """A ``(size,)`` buffer, kept per ``name`` on the CPU (grown when too small)."""
         if device.type != "cpu":
-            return torch.empty(n, n, dtype=dtype, device=device)
+            return torch.empty(size, dtype=dtype, device=device)
         buf = self.buffers.get(name)
-        if buf is None or buf.dtype != dtype or buf.numel() < n * n:
+        if buf is None or buf.dtype != dtype or buf.numel() < size:
             buf = None
             self.buffers.pop(name, None)  # free the smaller one before allocating
-            buf = self.buffers[name] = torch.empty(n * n, dtype=dtype)
-        return buf[:n * n].view(n, n)
+            buf = self.buffers[name] = torch.empty(size, dtype=dtype)
+        return buf[:size]
+
+    def matrix(self, name: str, n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+        return self.flat(name, n * n, dtype, device).view(n, n)
 
 
 _workspace = _Workspace()
@@ -337,14 +343,14 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     # itself is rounded up in place after the eigenvector
     hard = _workspace.matrix("hard", n, torch.int8, device) if kernel == "int8" else None
     col_bits = _workspace.col_bits(n) if kernel == "bits" else None
-    buffer = _workspace.matrix("soft", n, torch.float32, device)
     if col_bits is not None:  # compiled: the upper triangle and all the packed columns
-        tri = buffer.view(-1)[:upper.triangle_size(n)]
+        tri = _workspace.flat("soft", upper.triangle_size(n), torch.float32, device)
         soft = upper.soft_upper(src, tgt, cfg.d_thr, tri, col_bits)  # (N (N + 1) / 2,)
         clock.lap("compatibility")
         scores = upper.leading_eigenvector_upper(soft, n, cfg.power_iters, cfg.power_tol)
     else:
-        soft = compatibility(src, tgt, cfg.d_thr, hard=hard, out=buffer)  # (N, N)
+        soft = compatibility(src, tgt, cfg.d_thr, hard=hard,
+                             out=_workspace.matrix("soft", n, torch.float32, device))  # (N, N)
         clock.lap("compatibility")
         scores = leading_eigenvector(soft, cfg.power_iters, cfg.power_tol)  # (N,)
     clock.lap("eigenvector")

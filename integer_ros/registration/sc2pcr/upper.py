@@ -5,9 +5,10 @@ upper triangle is computed and stored, row after row in one flat buffer: one com
 pass writes ``C(i, j)`` for ``j >= i`` and the packed 0/1 columns of the whole matrix,
 and the power iteration streams the triangle once per step (each entry serves row ``i``
 and row ``j``).  Half the entries are computed and half the memory is read per step,
-against :func:`~.bits.soft_and_bits` and a dense ``soft @ v``.  Rows go to threads in 64-row blocks, a long and a short one together
-(the triangle's rows shrink); the triangle's rows are packed as they are made, and the
-packed columns of the whole matrix are that and its transpose (64 x 64-bit blocks).
+against :func:`~.bits.soft_and_bits` and a dense ``soft @ v``.  Rows go to threads in
+64-row blocks, a long and a short one together (the triangle's rows shrink); the
+triangle's rows are packed as they are made, and the packed columns of the whole matrix
+are that and its transpose (64 x 64-bit blocks).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 import torch
 
 from integer_ros.registration.sc2pcr import bits
+from integer_ros.registration.sc2pcr.compatibility import power_iteration
 
 if bits.AVAILABLE:
     import numba
@@ -24,7 +26,6 @@ if bits.AVAILABLE:
     _pjit = numba.njit(cache=True, nogil=True, parallel=True)
     # the row's dot product may be summed in any order (vectorised): float32 rounding only
     _fast = numba.njit(cache=True, nogil=True, fastmath=True)
-    _FULL = np.uint64(0xFFFFFFFFFFFFFFFF)
 
     # Loops below run over slices from 0 (``row[i:]``), so indices are provably
     # non-negative and LLVM vectorises them (no wraparound test per element).
@@ -176,18 +177,15 @@ def leading_eigenvector_upper(tri: torch.Tensor, n: int, iters: int = 20,
         ``(n,) float32`` unit-norm vector.
     """
     a = tri.numpy()
-    v = np.full(n, 1.0 / np.sqrt(n), np.float32)
     with bits.threads(torch.get_num_threads()):
         partial = np.zeros((numba.get_num_threads(), n), np.float32)
-        for _ in range(iters):
-            _symmetric_times(n, a, v, partial)
-            nxt = partial.sum(axis=0)
-            nxt /= np.float32(np.linalg.norm(nxt) + 1e-6)
-            done = tol > 0 and np.abs(nxt - v).max() <= tol * np.abs(nxt).max()
-            v = nxt
-            if done:
-                break
-    return torch.from_numpy(v)
+
+        def times(u: torch.Tensor) -> torch.Tensor:  # (N, 1) -> C @ u
+            _symmetric_times(n, a, u.view(-1).numpy(), partial)
+            return torch.from_numpy(partial.sum(axis=0)).view(n, 1)
+
+        v = torch.full((n, 1), 1.0 / n ** 0.5)
+        return power_iteration(times, v, iters, tol)[:, 0].contiguous()
 
 
 def warm_up() -> None:
