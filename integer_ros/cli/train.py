@@ -31,6 +31,22 @@ def add_verbs(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run_train)
 
+    d = sub.add_parser(
+        "distill", help="teach a narrower student a trained one's descriptors (no poses)",
+        description="Frozen teacher (distill.teacher) and a student of the config's model widths "
+                    "run on the same voxels of scan pairs; the student learns the teacher's "
+                    "descriptors and its matching (integer_ros/train/distill.py).")
+    d.add_argument("--config", type=existing, help="training YAML, e.g. config/distill_narrow.yaml")
+    d.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set distill.steps=100")
+    d.add_argument("--source", action="append", default=[], metavar="PATH",
+                   help="add a KITTI sequence folder or bag (replaces frames.sources)")
+    d.add_argument("--out", help="results folder (default: results/distill-<config name>)")
+    d.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    d.add_argument("--device", help="model.device override: cpu, cuda, cuda:N or auto")
+    d.add_argument("--quiet", action="store_true", help="no progress lines")
+    d.set_defaults(func=run_distill)
+
 
 def train_config(args: argparse.Namespace):
     """The TrainConfig from --config, --set and the shortcut flags (no torch import)."""
@@ -60,4 +76,16 @@ def run_train(args: argparse.Namespace) -> int:
     if result.teacher_sti:
         print(f"STI teacher: {result.teacher_sti}")
     print(f"log: {result.log}  curves: {result.curves}")
+    return 0
+
+
+def run_distill(args: argparse.Namespace) -> int:
+    cfg = train_config(args)
+    out = Path(args.out) if args.out else Path("results") / (
+        "distill-" + (Path(args.config).stem if args.config else "default"))
+    from integer_ros.train.distill import distill
+
+    result = distill(cfg, out, resume=args.resume, progress=cfg.log.progress)
+    print(f"student: {result.student} ({result.steps} steps)")
+    print(f"log: {result.log}")
     return 0

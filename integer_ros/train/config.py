@@ -196,6 +196,43 @@ class RotationConfig:
 
 
 @dataclass
+class DistillConfig:
+    """``integer-ros distill`` (train/distill.py; not in the paper): a narrower student
+    learns the descriptors of a trained one, without poses.
+
+    Each step takes two scans of one source up to ``max_gap`` frames apart, turns both by
+    one random yaw (the teacher sees the same input, so no label has to move), and scores
+    the student on the teacher's voxels.  Not given: the temperature makes the softmax
+    over 4096 target samples pick the teacher's nearest one; 1024 source rows cost
+    ~10 ms a step.
+    """
+
+    teacher: str = "default"  # checkpoint whose descriptors are learned ("default": shipped)
+    steps: int = 4000
+    max_seconds: float = 0.0  # wall-clock cap (s; 0: none)
+    optim: OptimConfig = field(default_factory=lambda: OptimConfig(lr=2e-3, final_lr_ratio=0.01))
+    max_gap: int = 10  # frames between the two scans of a step's pair, drawn from [0, max_gap]
+    yaw_deg: float = 180.0  # both scans turned by one yaw from [-yaw_deg, yaw_deg]
+    feature_weight: float = 1.0  # 1 - cos(student, teacher) per voxel, both scans
+    relation_weight: float = 1.0  # KL of the teacher's and the student's matching softmax
+    temperature: float = 0.05  # of the matching softmax (descriptors have unit norm)
+    source_samples: int = 1024  # source voxels whose matching distribution is learned
+    target_samples: int = 4096  # target voxels it is taken over
+
+    def __post_init__(self) -> None:
+        _check(self.steps >= 0 and self.max_seconds >= 0,
+               "distill: need steps >= 0, max_seconds >= 0")
+        _check(self.max_gap >= 0, "distill.max_gap must be >= 0")
+        _check(0 <= self.yaw_deg <= 180, "distill.yaw_deg must be in [0, 180]")
+        _check(self.feature_weight >= 0 and self.relation_weight >= 0
+               and self.feature_weight + self.relation_weight > 0,
+               "distill: weights must be >= 0, not both 0")
+        _check(self.temperature > 0, "distill.temperature must be > 0")
+        _check(self.source_samples >= 1 and self.target_samples >= 1,
+               "distill.source_samples/target_samples must be >= 1")
+
+
+@dataclass
 class FGCConfig:
     """Feature-Geometry Clustering, Algorithm 1 (pseudo-label mining)."""
 
@@ -343,6 +380,7 @@ class TrainConfig:
     sti: STIConfig = field(default_factory=STIConfig)
     teacher_student: TeacherStudentConfig = field(default_factory=TeacherStudentConfig)
     rotation: RotationConfig = field(default_factory=RotationConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
     loss: RegLossConfig = field(default_factory=RegLossConfig)
     fgc: FGCConfig = field(default_factory=FGCConfig)
     pbsa: PBSAConfig = field(default_factory=PBSAConfig)

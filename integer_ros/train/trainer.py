@@ -149,12 +149,12 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = False) -> TrainR
     out = Path(out_dir)
     device = resolve_device(cfg.model.device)
     # DDP: under torchrun, join the process group (gloo on CPU, nccl on cuda:LOCAL_RANK)
-    with distributed.process_group(device) as device, _torch_settings(cfg, device):
+    with distributed.process_group(device) as device, torch_settings(cfg, device):
         return _train(cfg, out, resume, device)
 
 
 @contextmanager
-def _torch_settings(cfg: TrainConfig, device: torch.device):
+def torch_settings(cfg: TrainConfig, device: torch.device):
     """Threads and deterministic algorithms for the run; the caller's are restored."""
     saved = (torch.get_num_threads(), torch.are_deterministic_algorithms_enabled(),
              torch.is_deterministic_algorithms_warn_only_enabled())

@@ -1,0 +1,178 @@
+"""Distillation into a narrower student (integer_ros/train/distill.py).
+
+- the loss is zero for a student equal to the teacher and grows with the difference;
+  only the student gets gradients;
+- pairs stay within a store and ``max_gap`` frames, drawn from (seed, step) alone;
+- a run on a tiny synthetic sequence brings the student's descriptors towards a fixed
+  random teacher's, writes a checkpoint of the config's widths that the Registrator
+  loads, and a run stopped by its time cap and resumed ends bit-identical to an
+  uninterrupted one.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from test_train_smoke import SMOKE, write_sequence
+from torch.nn import functional as F
+
+from integer_ros.errors import CheckpointError, ConfigError
+
+
+def _unit(n: int, d: int, seed: int) -> torch.Tensor:
+    return F.normalize(torch.randn(n, d, generator=torch.Generator().manual_seed(seed)), dim=1)
+
+
+def test_loss_is_zero_for_the_teacher_itself_and_grows_with_the_difference():
+    from integer_ros.train.config import DistillConfig
+    from integer_ros.train.distill import distill_loss
+
+    cfg = DistillConfig()
+    teacher = (_unit(300, 16, 0), _unit(400, 16, 1))
+    a, b = torch.arange(100), torch.arange(0, 400, 2)
+    loss, parts = distill_loss(teacher, teacher, a, b, cfg)
+    assert float(loss) == pytest.approx(0.0, abs=1e-5)
+    assert parts["agree"] == 1.0
+    losses = []
+    for noise in (0.05, 0.3, 1.0):
+        student = tuple(F.normalize(t + noise * _unit(len(t), 16, 7 + k), dim=1).requires_grad_()
+                        for k, t in enumerate(teacher))
+        loss, parts = distill_loss(student, teacher, a, b, cfg)
+        loss.backward()
+        assert all(s.grad is not None and s.grad.abs().sum() > 0 for s in student)
+        losses.append((float(loss.detach()), parts["feature"], parts["match"], parts["agree"]))
+    assert [x[0] for x in losses] == sorted(x[0] for x in losses)
+    assert losses[0][3] > losses[-1][3]  # the closer student picks the teacher's match more often
+
+
+def test_only_the_weighted_terms_count():
+    from integer_ros.train.config import DistillConfig
+    from integer_ros.train.distill import distill_loss
+
+    teacher = (_unit(50, 8, 0), _unit(60, 8, 1))
+    student = (_unit(50, 8, 2), _unit(60, 8, 3))
+    a, b = torch.arange(20), torch.arange(60)
+    both, parts = distill_loss(student, teacher, a, b, DistillConfig())
+    feat, _ = distill_loss(student, teacher, a, b, DistillConfig(relation_weight=0.0))
+    match, _ = distill_loss(student, teacher, a, b, DistillConfig(feature_weight=0.0))
+    assert float(feat) == pytest.approx(parts["feature"], rel=1e-6)
+    assert float(match) == pytest.approx(parts["match"], rel=1e-6)
+    assert float(both) == pytest.approx(parts["feature"] + parts["match"], rel=1e-6)
+    with pytest.raises(ConfigError):
+        DistillConfig(feature_weight=0.0, relation_weight=0.0)
+
+
+class _Store:
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def __len__(self) -> int:
+        return self.n
+
+
+def test_pairs_stay_in_their_store_and_within_the_gap():
+    from integer_ros.train.data import step_rng
+    from integer_ros.train.distill import STAGE, draw_pair
+
+    stores = [_Store(5), _Store(40), _Store(1)]
+    picks = [draw_pair(step_rng(3, STAGE, s), stores, 4) for s in range(400)]
+    assert picks == [draw_pair(step_rng(3, STAGE, s), stores, 4) for s in range(400)]
+    for k, i, j in picks:
+        assert 0 <= i <= j < len(stores[k]) and j - i <= 4
+    counts = np.bincount([k for k, _, _ in picks], minlength=3)
+    assert counts[1] > counts[0] > counts[2]  # in proportion to the stores' scans
+    assert {j - i for k, i, j in picks if k == 1} == set(range(5))
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory) -> Path:
+    return write_sequence(tmp_path_factory.mktemp("seq") / "00", n_frames=6)
+
+
+@pytest.fixture(scope="module")
+def teacher(tmp_path_factory) -> Path:
+    """A fixed random network of the smoke widths, saved as a checkpoint."""
+    from integer_ros.config import ModelConfig
+    from integer_ros.model.checkpoint import save_checkpoint
+    from integer_ros.train.optim import build_model
+
+    cfg = ModelConfig(checkpoint="none", channels=(8, 16, 16, 16), tr_channels=(16, 16, 16, 16),
+                      out_channels=16)
+    path = tmp_path_factory.mktemp("teacher") / "teacher.pt"
+    return save_checkpoint(path, build_model(cfg, 5, "cpu"), cfg)
+
+
+def _config(tmp: Path, sequence: Path, teacher: Path, *extra: str):
+    from integer_ros.train.config import load_train_config
+
+    return load_train_config(SMOKE, [f"frames.sources=['{sequence}']",
+                                     f"frames.cache_dir={tmp / 'cache'}",
+                                     f"distill.teacher={teacher}", "model.channels=[4, 8, 8, 8]",
+                                     "model.tr_channels=[8, 8, 8, 8]", "distill.source_samples=128",
+                                     "distill.target_samples=256", *extra])
+
+
+def _cosine(student_path: Path, teacher_path: Path, points: np.ndarray) -> float:
+    from integer_ros.model.backbone import extract_features
+    from integer_ros.model.checkpoint import model_from_checkpoint
+
+    out = []
+    for path in (student_path, teacher_path):
+        model, _ = model_from_checkpoint(path)
+        out.append(extract_features(model, points, 0.3)[1])
+    return float((out[0] * out[1]).sum(1).mean())
+
+
+def test_student_learns_the_teacher_and_loads(tmp_path, sequence, teacher, one_torch_thread):
+    from integer_ros.config import RegistratorConfig, from_dict
+    from integer_ros.io.kitti import open_sequence
+    from integer_ros.model.checkpoint import model_from_checkpoint
+    from integer_ros.registration.registrator import Registrator
+    from integer_ros.train.distill import distill
+
+    untrained = distill(_config(tmp_path, sequence, teacher, "distill.steps=0"), tmp_path / "zero")
+    result = distill(_config(tmp_path, sequence, teacher, "distill.steps=40",
+                             "distill.optim.lr=0.01"), tmp_path / "run")
+    assert result.steps == 40 and result.student.is_file() and result.last.is_file()
+    points = open_sequence(sequence).read(2).points
+    before, after = (_cosine(p, teacher, points) for p in (untrained.student, result.student))
+    assert after > before + 0.2, (before, after)
+    model, meta = model_from_checkpoint(result.student)
+    assert meta["model_cfg"].channels == (4, 8, 8, 8) and meta["extra"]["role"] == "distilled"
+    reg = Registrator(from_dict(RegistratorConfig, {"model": {"checkpoint": str(result.student)},
+                                                    "matching": {"num_samples": 500}}))
+    res = reg.register(points, open_sequence(sequence).read(3).points)
+    assert np.isfinite(res.T_target_source).all() and res.num_correspondences > 0
+
+
+def test_stopped_and_resumed_run_ends_as_an_uninterrupted_one(tmp_path, sequence, teacher,
+                                                               one_torch_thread):
+    from integer_ros.model.checkpoint import load_checkpoint
+    from integer_ros.train.distill import distill
+
+    steps = ["distill.steps=4", "log.checkpoint_every=1"]
+    full = distill(_config(tmp_path, sequence, teacher, *steps), tmp_path / "full")
+    cut = _config(tmp_path, sequence, teacher, *steps, "distill.max_seconds=0.000001")
+    first = distill(cut, tmp_path / "cut")
+    assert first.steps == 1  # the cap stops the run after its first step
+    with pytest.raises(CheckpointError, match="--resume"):
+        distill(cut, tmp_path / "cut")
+    with pytest.raises(ConfigError, match="distill settings"):
+        distill(_config(tmp_path, sequence, teacher, "distill.steps=5"), tmp_path / "cut",
+                resume=True)
+    rest = distill(_config(tmp_path, sequence, teacher, *steps), tmp_path / "cut", resume=True)
+    assert rest.steps == 4
+    a, b = load_checkpoint(full.student)["weights"], load_checkpoint(rest.student)["weights"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    rows = (tmp_path / "cut" / "log.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["0", "1", "2", "3"]
+
+
+def test_teacher_must_exist_and_share_the_descriptor_width(tmp_path, sequence, teacher):
+    from integer_ros.train.distill import distill
+
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        distill(_config(tmp_path, sequence, "none"), tmp_path / "a")
+    with pytest.raises(ConfigError, match="out_channels"):
+        distill(_config(tmp_path, sequence, teacher, "model.out_channels=8"), tmp_path / "b")
