@@ -46,8 +46,9 @@ class WeightsConfig:
     the widths that built it (:func:`integer_ros.model.checkpoint.model_from_checkpoint`).
     """
 
-    # "default": the bundled weights; "" or "none": no weights (learned -> FPFH fallback);
-    # otherwise a path to a checkpoint written by `integer-ros train`.
+    # "default": the bundled weights; "narrow": the bundled distilled student (faster);
+    # "" or "none": no weights (learned -> FPFH fallback); otherwise a path to a checkpoint
+    # written by `integer-ros train` or `integer-ros distill`.
     checkpoint: str = "default"
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (cuda when present)
     num_threads: int = 0  # torch intra-op threads; 0 leaves torch's default

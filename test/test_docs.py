@@ -134,7 +134,8 @@ HISTORY = re.compile(r"sessions?\s[0-9]|issue\s[0-9]|issue\s#|[(]issue|this\scpu
                      r"the\stwo\scores|measured\shere|this\smachine", re.IGNORECASE)
 STATED_AS_FACTS = ["README.md", "bags/README.md", "docs/RESULTS.md", "docs/TRAINING.md",
                    "docs/ADAPTATION.md", "docs/RELIABILITY.md", "docs/DISTRIBUTED.md",
-                   "integer_ros/weights/student_kitti.json",
+                   *sorted(str(p.relative_to(ROOT))
+                           for p in (ROOT / "integer_ros" / "weights").glob("*.json")),
                    *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "config").glob("*.yaml"))]
 
 
@@ -144,11 +145,21 @@ def test_documents_state_what_is_without_work_history(name):
     assert not hits, f"{name} names sessions, issues or one machine: {hits}"
 
 
-def test_weights_provenance_is_data_that_matches_the_file():
+WEIGHTS_JSON = sorted((ROOT / "integer_ros" / "weights").glob("*.json"))
+
+
+def test_every_bundled_weights_file_has_its_provenance():
+    from integer_ros.model.checkpoint import BUNDLED
+
+    assert {p.stem for p in WEIGHTS_JSON} == {Path(f).stem for f in BUNDLED.values()}
+
+
+@pytest.mark.parametrize("path", WEIGHTS_JSON, ids=lambda p: p.name)
+def test_weights_provenance_is_data_that_matches_the_file(path):
     import hashlib
     import json
 
-    meta = json.loads((ROOT / "integer_ros" / "weights" / "student_kitti.json").read_text())
+    meta = json.loads(path.read_text())
     for key in ("dataset", "command", "commit", "date", "selection"):
         assert meta[key], key
     digest = hashlib.sha256((ROOT / "integer_ros" / "weights" / meta["file"]).read_bytes())

@@ -21,3 +21,4 @@ class BenchOptions:
     ddp_configs: str = "smoke,kitti"  # ddp: smoke (tiny) and/or kitti (shipped widths)
     ddp_device: str = "cpu"
     baseline: bool = False  # stages, sc2pcr: add a cpu-baseline column (pure-PyTorch kernels)
+    weights: str = ""  # stages: comma list of checkpoints timed side by side; "": the bench network

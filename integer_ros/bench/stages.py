@@ -15,9 +15,11 @@ Stages, on KITTI-size scans (real when present, see :func:`~.common.load_scans`)
   total        Registrator.register(source, target), raw scans in, per pair
 
 Run ``k`` uses the pair of frames ``(k, k + 1)`` (on the 11 real scans: ``k`` modulo 10).
-With ``--baseline`` a ``cpu-baseline`` column times the same stages with the kernels of
-:mod:`~integer_ros.bench.kernels`'s baseline (pure-PyTorch maps, GEMM SC2 product), runs
-of the two interleaved so that load on the machine hits both alike.
+``--weights A,B`` times each network on the same pairs, runs interleaved, a column each
+(named ``cpu-<file stem>``). With ``--baseline`` a ``cpu-baseline`` column times the same
+stages with the kernels of :mod:`~integer_ros.bench.kernels`'s baseline (pure-PyTorch
+maps, GEMM SC2 product), runs of the two interleaved so that load on the machine hits
+both alike.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import numpy as np
 
 from integer_ros.bench import kernels
 from integer_ros.bench.common import (
+    BenchError,
     bench_model,
     bench_registrator,
     consecutive,
@@ -115,29 +118,60 @@ def _pair_stages(reg, src, tgt, device, sync) -> dict:
     return out
 
 
+def _widths(mcfg) -> dict:
+    return {"channels": list(mcfg.channels), "tr_channels": list(mcfg.tr_channels)}
+
+
+def _networks(device: str, weights: tuple[str, ...]) -> dict:
+    """``{label: (model, ModelConfig, weights path, Registrator)}``: the bench network for
+    ``()``, else one per checkpoint (``default``: the shipped weights), labelled by file stem."""
+    if not weights:
+        model, mcfg, path = bench_model(device)
+        return {"": (model, mcfg, path, bench_registrator(device)[0])}
+    from integer_ros.model.checkpoint import model_from_checkpoint, resolve_checkpoint
+
+    nets = {}
+    for spec in weights:
+        path = resolve_checkpoint(spec)
+        if path is None:
+            raise BenchError(f"--weights '{spec}' names no checkpoint")
+        model, meta = model_from_checkpoint(path, device)
+        reg, _ = bench_registrator(device)
+        reg.load_weights(path)
+        nets[path.stem] = (model, meta["model_cfg"], str(path), reg)
+    if len(nets) < len(weights):
+        raise BenchError("--weights: two checkpoints share a file name")
+    return nets
+
+
 def bench_device(device: str, repeats: int, points: int, source: str, warmup: int = 1,
-                 variants: tuple[str, ...] = ("new",)) -> dict:
+                 variants: tuple[str, ...] = ("new",), weights: tuple[str, ...] = ()) -> dict:
     """Per-stage statistics on ``device``: ``{variant: {stage: stats_ms}}``, plus the setup.
 
-    Each run times every variant on the same pair, one after the other.
+    Each run times every variant (kernels) of every network on the same pair, one after
+    the other; a variant's key is ``kernels`` or, with several ``weights``,
+    ``kernels:label``.
     """
     from integer_ros.bench.common import synchronize
 
-    model, mcfg, weights = bench_model(device)
-    reg, _ = bench_registrator(device)
+    nets = _networks(device, weights)
+    keys = [(v, label) for label in nets for v in variants]
+    name = {(v, label): v if len(nets) == 1 else f"{v}:{label}" for v, label in keys}
+    first = next(iter(nets.values()))
     available = frame_count(source)
     picks = [consecutive(k, 1, available) for k in range(warmup + repeats)]
     frames = sorted({f for p in picks for f in p})
     scans = load_scans(source, frames)
     clouds = {f: resize(c, points, seed=f) for f, c in zip(frames, scans.clouds)}
-    times = {v: {s: [] for s in STAGES} for v in variants}
+    times = {name[k]: {s: [] for s in STAGES} for k in keys}
 
     def sync() -> None:
         synchronize(device)
 
     for k, (ta, fb) in enumerate(picks):
         a, b = clouds[ta], clouds[fb]
-        for v in variants:
+        for v, label in keys:
+            model, _, _, reg = nets[label]
             with kernels.variant(v):
                 sa, fa, ka = _scan_stages(model, a, reg, device, sync)
                 sb, fb_, kb = _scan_stages(model, b, reg, device, sync)
@@ -148,18 +182,21 @@ def bench_device(device: str, repeats: int, points: int, source: str, warmup: in
                 total = time.perf_counter() - t0
             if k < warmup:
                 continue
+            tv = times[name[v, label]]
             for s in STAGES:
                 if s in sp:
-                    times[v][s].append(sp[s])
+                    tv[s].append(sp[s])
                 elif s == "total":
-                    times[v][s].append(total)
+                    tv[s].append(total)
                 else:
-                    times[v][s] += [sa[s], sb[s]]
+                    tv[s] += [sa[s], sb[s]]
     return {"stats": {v: {s: stats_ms(t) for s, t in tv.items()} for v, tv in times.items()},
-            "weights": weights,
-            "widths": {"channels": list(mcfg.channels), "tr_channels": list(mcfg.tr_channels)},
+            "weights": ", ".join(n[2] for n in nets.values()),
+            "widths": _widths(first[1]),
+            "networks": {label: {"weights": n[2], "widths": _widths(n[1])}
+                         for label, n in nets.items()},
             "scans": scans.source, "points_mean": float(np.mean([len(c) for c in clouds.values()])),
-            "num_samples": reg.cfg.matching.num_samples}
+            "num_samples": first[3].cfg.matching.num_samples}
 
 
 def run(args: BenchOptions) -> dict:
@@ -168,17 +205,19 @@ def run(args: BenchOptions) -> dict:
     per_dev = {}
     for dev in devices():
         variants = ("new", "baseline") if args.baseline and dev == "cpu" else ("new",)
+        weights = tuple(w.strip() for w in args.weights.split(",") if w.strip())
         per_dev[dev] = bench_device(dev, args.repeats, args.points, args.scan_source,
-                                    variants=variants)
+                                    variants=variants, weights=weights)
     columns = {}
     for dev, r in per_dev.items():
-        for v, stats in r["stats"].items():
-            columns[dev if v == "new" else f"{dev}-{v}"] = stats
+        for key, stats in r["stats"].items():
+            v, _, label = key.partition(":")
+            columns[dev + ("" if v == "new" else f"-{v}") + (f"-{label}" if label else "")] = stats
     first = next(iter(per_dev.values()))
     rows = [{"stage": s, "per": PER.get(s, "scan"), **{c: st[s] for c, st in columns.items()}}
             for s in STAGES]
     return {"rows": rows, "devices": list(columns), "weights": first["weights"],
-            "widths": first["widths"], "scans": first["scans"],
+            "widths": first["widths"], "networks": first["networks"], "scans": first["scans"],
             "points_mean": first["points_mean"], "num_samples": first["num_samples"]}
 
 
@@ -186,7 +225,8 @@ def format_lines(res: dict) -> list[str]:
     devs = res["devices"]
     lines = [f"stages: {res['scans']}, {res['points_mean']:.0f} points per scan, "
              f"{res['num_samples']} matched samples; weights: {res['weights']}; widths "
-             f"{res['widths']['channels']}/{res['widths']['tr_channels']}",
+             + "; ".join(f"{n['widths']['channels']}/{n['widths']['tr_channels']}"
+                         for n in res["networks"].values()),
              f"{'stage':<12} {'per':<5}" + "".join(f" {d + ' med ms':>13} {d + ' p95 ms':>13}"
                                                    for d in devs)]
     for r in res["rows"]:

@@ -51,6 +51,9 @@ def add_verbs(sub) -> None:
                    help="stages, sc2pcr: add a cpu-baseline column timed with the pure-PyTorch "
                         "kernel maps and the GEMM SC2 product, interleaved with the default "
                         "kernels (before/after in one run)")
+    p.add_argument("--weights", default="",
+                   help="stages: comma list of checkpoints ('default': the shipped weights) "
+                        "timed side by side, runs interleaved, a column each")
     p.add_argument("--cpu-isa", choices=("native", "avx2", "avx512"), default="native",
                    help="cap oneDNN and MKL at this instruction set; avx2/avx512 also keep "
                         "the SC2 product off AMX (what a CPU without AMX runs)")

@@ -174,8 +174,10 @@ def row_name(requested: str, reg, weights: str | None = None, yaw: bool = False)
     if alternatives and reg.method in ("learned", "auto"):
         name += f"+alt{alternatives}"
     if weights:
+        from integer_ros.model.checkpoint import BUNDLED
+
         path = Path(weights)
-        return f"{name} [{path.parent.name}/{path.stem}]"
+        return f"{name} [{weights if weights in BUNDLED else f'{path.parent.name}/{path.stem}'}]"
     return name
 
 

@@ -28,19 +28,28 @@ REQUIRED_KEYS = ("format", "format_version", "weights", "model_config", "train_c
                  "step", "extra", "optimizer")
 
 _WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+# names ``model.checkpoint`` takes for the bundled files (docs/TRAINING.md has their recipes)
+BUNDLED = {"default": "student_kitti.pt",  # the KITTI recipe's student
+           "narrow": "student_kitti_narrow.pt"}  # distilled from it, half the parameters
 
 
 def default_checkpoint_path() -> Path:
     """Where the bundled KITTI student weights live (the file may be absent)."""
-    return _WEIGHTS_DIR / "student_kitti.pt"
+    return bundled_checkpoint_path("default")
+
+
+def bundled_checkpoint_path(name: str) -> Path:
+    """Where the bundled weights of :data:`BUNDLED` ``name`` live (the file may be absent)."""
+    return _WEIGHTS_DIR / BUNDLED[name]
 
 
 def resolve_checkpoint(spec: str) -> Path | None:
     """Turn ``model.checkpoint`` into a path.
 
     Args:
-        spec: ``"default"`` (bundled weights, ``None`` when not installed), ``""`` or
-            ``"none"`` (no weights), or a path to a checkpoint file.
+        spec: ``"default"`` or another name of :data:`BUNDLED` (bundled weights, ``None``
+            when not installed), ``""`` or ``"none"`` (no weights), or a path to a
+            checkpoint file.
 
     Raises:
         CheckpointError: an explicit path does not exist.
@@ -48,13 +57,14 @@ def resolve_checkpoint(spec: str) -> Path | None:
     text = spec.strip()
     if text.lower() in ("", "none"):
         return None
-    if text == "default":
-        path = default_checkpoint_path()
+    if text in BUNDLED:
+        path = bundled_checkpoint_path(text)
         return path if path.is_file() else None
     path = Path(text).expanduser()
     if not path.is_file():
+        names = ", ".join(map(repr, BUNDLED))
         raise CheckpointError(f"checkpoint '{spec}' does not exist (model.checkpoint); "
-                              "use 'default', 'none' or the path of a trained checkpoint")
+                              f"use {names}, 'none' or the path of a trained checkpoint")
     return path
 
 

@@ -67,8 +67,11 @@ class DistillResult:
     steps: int
 
 
-def distill_loss(student: tuple[torch.Tensor, torch.Tensor], teacher: tuple[torch.Tensor, torch.Tensor],
-                 source_rows: torch.Tensor, target_rows: torch.Tensor, cfg: DistillConfig
+Pair = tuple[torch.Tensor, torch.Tensor]  # (source, target) descriptors
+
+
+def distill_loss(student: Pair, teacher: Pair, source_rows: torch.Tensor,
+                 target_rows: torch.Tensor, cfg: DistillConfig
                  ) -> tuple[torch.Tensor, dict[str, float]]:
     """The step's loss from ``(source, target)`` descriptors ``(M, D)`` of both models.
 
@@ -120,16 +123,16 @@ def _teacher(cfg: TrainConfig, device: torch.device):
     return model.eval(), meta
 
 
-class DistillStep:
+class DistillStep(Optimised):
     """The student, its optimizer, and one step of distillation."""
 
     def __init__(self, cfg: TrainConfig, teacher, device: torch.device) -> None:
-        self.cfg, self.teacher, self.device = cfg, teacher, device
         if teacher.final.weight.shape[2] != cfg.model.out_channels:
             raise ConfigError(f"model.out_channels {cfg.model.out_channels} differs from the "
                               f"teacher's {teacher.final.weight.shape[2]}")
+        self.cfg, self.teacher, self.device = cfg, teacher, device
         self.model = build_model(cfg.model, cfg.seed, device)
-        self.opt = Optimised(self.model, cfg.distill.optim, cfg.distill.steps)
+        super().__init__(self.model, cfg.distill.optim, cfg.distill.steps)
 
     def step(self, stores: list[FrameStore], step: int) -> DistillStats:
         from integer_ros.model.backbone import forward_voxels
@@ -150,10 +153,10 @@ class DistillStep:
         b = _rows(len(teacher[1]), c.distill.target_samples, rng)
         loss, parts = distill_loss((student[0], student[1]), (teacher[0], teacher[1]),
                                    a.to(self.device), b.to(self.device), c.distill)
-        self.opt.step_count = step
-        lr = self.opt._apply(self.model, loss)
-        return DistillStats(step, float(loss.detach()), parts["feature"], parts["match"], parts["agree"],
-                            j - i, lr, time.perf_counter() - t0)
+        self.step_count = step
+        lr = self._apply(self.model, loss)
+        return DistillStats(step, float(loss.detach()), parts["feature"], parts["match"],
+                            parts["agree"], j - i, lr, time.perf_counter() - t0)
 
 
 def _save(path: Path, stepper: DistillStep, cfg: TrainConfig, teacher_meta: dict, step: int,
@@ -163,7 +166,7 @@ def _save(path: Path, stepper: DistillStep, cfg: TrainConfig, teacher_meta: dict
     extra = {"role": "distilled", "teacher": teacher_meta["id"],
              "sources": list(cfg.frames.sources), "seed": cfg.seed,
              "voxel_size": cfg.data.voxel_size}
-    state = stepper.opt.optimizer.state_dict() if optimizer else None
+    state = stepper.optimizer.state_dict() if optimizer else None
     return save_checkpoint(path, stepper.model, cfg.model, to_dict(cfg), extra, state, step)
 
 
@@ -183,11 +186,12 @@ def _resume(out: Path, cfg: TrainConfig, stepper: DistillStep, resume: bool) -> 
     if not last.is_file():
         return 0
     state = load_checkpoint(last, stepper.device)
-    if _resumable(state["train_config"].get("distill") or {}) != _resumable(to_dict(cfg)["distill"]):
+    saved = state["train_config"].get("distill") or {}
+    if _resumable(saved) != _resumable(to_dict(cfg)["distill"]):
         raise ConfigError(f"{last} was written with other distill settings; resume with the "
                           "same config or choose another --out")
     load_weights(stepper.model, state, str(last))
-    stepper.opt.optimizer.load_state_dict(state["optimizer"])
+    stepper.optimizer.load_state_dict(state["optimizer"])
     return int(state["step"])
 
 

@@ -58,6 +58,28 @@ def test_stages_section_times_every_stage_and_names_weights_and_threads(
     assert f"weights: {res['weights']}" in text and "kernel maps" in text
 
 
+def test_stages_section_times_several_networks_side_by_side(tmp_path, capsys, one_torch_thread):
+    from integer_ros.config import ModelConfig
+    from integer_ros.model.checkpoint import save_checkpoint
+    from integer_ros.train.optim import build_model
+
+    paths = []
+    for name, ch in (("wide", (16, 16, 16, 16)), ("thin", (4, 8, 8, 8))):
+        cfg = ModelConfig(checkpoint="none", channels=ch, tr_channels=(8, 8, 8, 8))
+        paths.append(save_checkpoint(tmp_path / f"{name}.pt", build_model(cfg, 0, "cpu"), cfg))
+    data, text = bench(tmp_path, capsys, "--sections", "stages", "--threads", "1", *QUICK,
+                       "--weights", ",".join(str(p) for p in paths))
+    res = data["stages"]
+    assert res["devices"] == ["cpu-wide", "cpu-thin"]
+    assert res["networks"]["thin"]["widths"]["channels"] == [4, 8, 8, 8]
+    assert res["networks"]["wide"]["weights"] == str(paths[0])
+    by = {r["stage"]: r for r in res["rows"]}
+    assert positive(by["backbone"]["cpu-wide"]) and positive(by["backbone"]["cpu-thin"])
+    assert "cpu-thin med ms" in text and "[4, 8, 8, 8]/[8, 8, 8, 8]" in text
+    assert main(["bench", "--sections", "stages", *QUICK, "--weights", "none"]) != 0
+    assert "--weights 'none' names no checkpoint" in capsys.readouterr().err
+
+
 def test_sc2pcr_section_recovers_the_pose_and_states_the_targets(tmp_path, capsys):
     data, text = bench(tmp_path, capsys, "--sections", "sc2pcr", "--repeats", "1",
                        "--correspondences", "300,2000")

@@ -157,3 +157,6 @@ def test_resolve_checkpoint(tmp_path, monkeypatch):
     default_checkpoint_path().parent.mkdir()
     default_checkpoint_path().write_bytes(b"x")
     assert resolve_checkpoint("default") == default_checkpoint_path()
+    assert resolve_checkpoint("narrow") is None  # a bundled name: absent, not an error
+    (tmp_path / "weights" / "student_kitti_narrow.pt").write_bytes(b"x")
+    assert resolve_checkpoint("narrow") == tmp_path / "weights" / "student_kitti_narrow.pt"

@@ -135,13 +135,17 @@ class Adapter:
             self.probe = load_probe(path)
 
     def _fresh(self):
-        from integer_ros.model.checkpoint import default_checkpoint_path, resolve_checkpoint
+        from integer_ros.model.checkpoint import (
+            BUNDLED,
+            bundled_checkpoint_path,
+            resolve_checkpoint,
+        )
         from integer_ros.train.step import TeacherStudentStep, build_model
 
         spec = self.cfg.model.checkpoint.strip()
-        if spec == "default" and not default_checkpoint_path().is_file():
-            raise CheckpointError(f"model.checkpoint 'default': no bundled weights at "
-                                  f"{default_checkpoint_path()}; give a checkpoint path "
+        if spec in BUNDLED and not bundled_checkpoint_path(spec).is_file():
+            raise CheckpointError(f"model.checkpoint '{spec}': no bundled weights at "
+                                  f"{bundled_checkpoint_path(spec)}; give a checkpoint path "
                                   "(or 'none' for a random start)")
         path = resolve_checkpoint(spec)
         if path is None:
