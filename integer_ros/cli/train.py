@@ -13,22 +13,27 @@ from pathlib import Path
 from integer_ros.cli.common import existing
 
 
+def _run_arguments(p, verb: str, example_config: str, example_set: str) -> None:
+    """The arguments ``train`` and ``distill`` share: config, overrides, data, results."""
+    p.add_argument("--config", type=existing, help=f"training YAML, e.g. {example_config}")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help=f"override a config value, e.g. --set {example_set}")
+    p.add_argument("--source", action="append", default=[], metavar="PATH",
+                   help="add a KITTI sequence folder or bag (replaces frames.sources)")
+    p.add_argument("--out", help=f"results folder (default: results/{verb}-<config name>)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--device", help="model.device override: cpu, cuda, cuda:N or auto")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
 def add_verbs(sub) -> None:
-    """Register ``train`` on the ``integer-ros`` subparsers."""
+    """Register ``train`` and ``distill`` on the ``integer-ros`` subparsers."""
     p = sub.add_parser(
         "train", help="train the student without pose labels (STI + teacher-student)",
         description="Stage 1 synthetic teacher initialisation, then teacher-student training "
                     "with FGCM (PBSA + FGC), ABCont and MDS on real pairs. Poses in the data "
                     "are used for the tIR metric only.")
-    p.add_argument("--config", type=existing, help="training YAML, e.g. config/train_kitti.yaml")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set pbsa.enabled=false")
-    p.add_argument("--source", action="append", default=[], metavar="PATH",
-                   help="add a KITTI sequence folder or bag (replaces frames.sources)")
-    p.add_argument("--out", help="results folder (default: results/train-<config name>)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    p.add_argument("--device", help="model.device override: cpu, cuda, cuda:N or auto")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    _run_arguments(p, "train", "config/train_kitti.yaml", "pbsa.enabled=false")
     p.set_defaults(func=run_train)
 
     d = sub.add_parser(
@@ -36,15 +41,7 @@ def add_verbs(sub) -> None:
         description="Frozen teacher (distill.teacher) and a student of the config's model widths "
                     "run on the same voxels of scan pairs; the student learns the teacher's "
                     "descriptors and its matching (integer_ros/train/distill.py).")
-    d.add_argument("--config", type=existing, help="training YAML, e.g. config/distill_narrow.yaml")
-    d.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set distill.steps=100")
-    d.add_argument("--source", action="append", default=[], metavar="PATH",
-                   help="add a KITTI sequence folder or bag (replaces frames.sources)")
-    d.add_argument("--out", help="results folder (default: results/distill-<config name>)")
-    d.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    d.add_argument("--device", help="model.device override: cpu, cuda, cuda:N or auto")
-    d.add_argument("--quiet", action="store_true", help="no progress lines")
+    _run_arguments(d, "distill", "config/distill_narrow.yaml", "distill.steps=100")
     d.set_defaults(func=run_distill)
 
 
@@ -62,10 +59,16 @@ def train_config(args: argparse.Namespace):
     return load_train_config(args.config, overrides)
 
 
+def _out_dir(args: argparse.Namespace, verb: str) -> Path:
+    """--out, else results/<verb>-<config name>."""
+    if args.out:
+        return Path(args.out)
+    return Path("results") / f"{verb}-{Path(args.config).stem if args.config else 'default'}"
+
+
 def run_train(args: argparse.Namespace) -> int:
     cfg = train_config(args)
-    out = Path(args.out) if args.out else Path("results") / (
-        "train-" + (Path(args.config).stem if args.config else "default"))
+    out = _out_dir(args, "train")
     from integer_ros.train import distributed
     from integer_ros.train.trainer import train
 
@@ -81,8 +84,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_distill(args: argparse.Namespace) -> int:
     cfg = train_config(args)
-    out = Path(args.out) if args.out else Path("results") / (
-        "distill-" + (Path(args.config).stem if args.config else "default"))
+    out = _out_dir(args, "distill")
     from integer_ros.train.distill import distill
 
     result = distill(cfg, out, resume=args.resume, progress=cfg.log.progress)
