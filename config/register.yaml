@@ -15,7 +15,7 @@
       device: cpu
       num_threads: 1            # 2 is faster where a core is left for callbacks (integer_ros/config.py)
     matching:
-      num_samples: 5000
+      num_samples: 2000         # the CLI's pairs 5-50 m apart take 5000 (integer_ros/config.py)
       mode: one_way
       topk: 2
     sc2pcr:

@@ -322,11 +322,16 @@ def merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def load_config(cls: type[T], path: str | Path | None = None,
-                overrides: list[str] | None = None, node_name: str | None = None) -> T:
-    """Defaults <- YAML file <- ``key=value`` overrides, validated."""
-    data: dict[str, Any] = {}
+                overrides: list[str] | None = None, node_name: str | None = None,
+                defaults: Mapping[str, Any] | None = None) -> T:
+    """Defaults <- YAML file <- ``key=value`` overrides, validated.
+
+    ``defaults`` (nested, like the file) replace the schema's own defaults beneath the
+    file: the CLI reads the node's schema with its own sample count.
+    """
+    data: dict[str, Any] = dict(defaults or {})
     if path:
-        data = read_yaml(path, node_name)
+        data = merge(data, read_yaml(path, node_name))
     for text in overrides or []:
         key, value = parse_override(text)
         data = merge(data, unflatten({key: value}))
@@ -456,6 +461,11 @@ class RegisterNodeConfig(RegistratorConfig):
     # ~5 (p95 100-163) at 1, and CI failed on it once.  Set 2 where the node has a
     # core to spare for its callbacks, or more cores.
     model: WeightsConfig = field(default_factory=lambda: WeightsConfig(num_threads=1))
+    # 2000 samples, not the CLI's 5000 (the paper's protocol for pairs 5-50 m apart):
+    # scans 0-4 m apart register as reliably (306 pairs of the validation drives 06 + 07:
+    # RR 100 % either way, RRE 0.17 deg both, RTE 5.8 cm against 5.5), and matching plus
+    # SC2-PCR take ~22 ms instead of ~118 (docs/RESULTS.md, "The register node at 10 Hz")
+    matching: MatchingConfig = field(default_factory=lambda: MatchingConfig(num_samples=2000))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 
 

@@ -30,9 +30,11 @@ def registrator_config(config: Path | None, overrides: list[str], method: str | 
     """The config from a YAML file, ``--set`` overrides and the shortcut flags.
 
     The register node's schema is used so that config/register.yaml serves the CLI too
-    (its ``node.*`` section is simply unused here).
+    (its ``node.*`` section is simply unused here). Where no file or override sets it,
+    ``matching.num_samples`` is :class:`~integer_ros.config.MatchingConfig`'s 5000 (the
+    protocol of pairs 5-50 m apart), not the node's 2000 for consecutive scans.
     """
-    from integer_ros.config import RegisterNodeConfig, load_config
+    from integer_ros.config import MatchingConfig, RegisterNodeConfig, load_config
 
     overrides = list(overrides)
     if method:
@@ -41,7 +43,8 @@ def registrator_config(config: Path | None, overrides: list[str], method: str | 
         overrides.append(f"model.checkpoint='{weights}'")
     if device:
         overrides.append(f"model.device={device}")
-    return load_config(RegisterNodeConfig, config, overrides, node_name="register")
+    return load_config(RegisterNodeConfig, config, overrides, node_name="register",
+                       defaults={"matching": {"num_samples": MatchingConfig().num_samples}})
 
 
 def config_from_args(args: argparse.Namespace):

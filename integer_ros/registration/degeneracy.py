@@ -14,8 +14,16 @@ from __future__ import annotations
 import numpy as np
 
 
-def constraint_ratio(points: np.ndarray, radius: float, max_nn: int = 30) -> float:
-    """``lambda_min / lambda_max`` of ``mean(n n^T)`` over the normals of ``points``.
+# Normals taken at most at this many keypoints, evenly strided through the scan (their
+# neighbourhoods come from all of them): the mean of n n^T over a spread subset is the
+# scan's to within ~0.01 of the ratio, at a third of the time of a 14k-voxel scan.
+MAX_QUERIES = 4096
+
+
+def constraint_ratio(points: np.ndarray, radius: float, max_nn: int = 30,
+                     max_queries: int = MAX_QUERIES) -> float:
+    """``lambda_min / lambda_max`` of ``mean(n n^T)`` over the normals of ``points``
+    (at ``max_queries`` of them, every k-th, where there are more; 0: all).
 
     Args:
         points: ``(N, 3)`` keypoints.
@@ -29,6 +37,8 @@ def constraint_ratio(points: np.ndarray, radius: float, max_nn: int = 30) -> flo
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) < 3:
         return 0.0
-    normals = neighbourhood.normals(pts, radius, max_nn)  # (N, 3) unit; GIL released
+    step = -(-len(pts) // max_queries) if max_queries > 0 else 1
+    queries = pts[::step] if step > 1 else None
+    normals = neighbourhood.normals(pts, radius, max_nn, queries=queries)  # unit; GIL released
     eig = np.linalg.eigvalsh(normals.T @ normals / len(normals))  # ascending
     return float(eig[0] / eig[-1]) if eig[-1] > 0 else 0.0

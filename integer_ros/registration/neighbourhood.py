@@ -24,10 +24,10 @@ with Open3D to rounding, up to ties in distance (tests in
 from __future__ import annotations
 
 import math
-import sys
-from contextlib import contextmanager
 
 import numpy as np
+
+from integer_ros.compiled import threads
 
 try:  # without numba the callers use Open3D (same results, GIL held)
     import numba
@@ -46,22 +46,6 @@ except ImportError:  # pragma: no cover - numba is a pinned dependency
     _pjit = _jit
 
 FPFH_BINS = 11  # per angle; 3 angles: 33 values
-
-
-@contextmanager
-def _threads():
-    """numba's parallel loops on torch's thread count (the caller's budget) meanwhile;
-    numba's default (all cores) where torch is not loaded."""
-    torch = sys.modules.get("torch")
-    if not AVAILABLE or torch is None:
-        yield
-        return
-    saved = numba.get_num_threads()
-    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
-    try:
-        yield
-    finally:
-        numba.set_num_threads(saved)
 
 
 # --------------------------------------------------------------------------- grid
@@ -216,7 +200,7 @@ def radius_knn(points: np.ndarray, queries: np.ndarray, radius: float,
     d2 = np.zeros((len(q), max_nn), np.float64)
     count = np.zeros(len(q), np.int64)
     if len(q) and len(grid.points) and max_nn > 0:
-        with _threads():
+        with threads():
             _knn_rows(q, grid.points, grid.order, grid.keys, grid.lo, grid.cell, grid.dims,
                       radius * radius, max_nn, idx, d2, count)
     return idx, d2, count
@@ -255,7 +239,7 @@ def within(grid: Grid, queries: np.ndarray) -> np.ndarray:
     q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
     out = np.zeros(len(q), dtype=np.bool_)
     if len(q) and len(grid.points):
-        with _threads():
+        with threads():
             _any_rows(q, grid.points, grid.keys, grid.lo, grid.cell, grid.dims,
                       grid.cell * grid.cell, out)
     return out
@@ -330,8 +314,8 @@ def _smallest_eigenvector(a00, a01, a02, a11, a12, a22):
 
 
 @_pjit
-def _normals_rows(pts, idx, count, view, out):
-    for i in _prange(pts.shape[0]):
+def _normals_rows(pts, queries, idx, count, view, out):
+    for i in _prange(queries.shape[0]):
         k = count[i]
         if k < 3:
             out[i, 0], out[i, 1], out[i, 2] = 0.0, 0.0, 1.0
@@ -358,26 +342,30 @@ def _normals_rows(pts, idx, count, view, out):
             n0, n1, n2 = _smallest_eigenvector(c00, c01, c02, c11, c12, c22)
             out[i, 0], out[i, 1], out[i, 2] = n0, n1, n2
         if view.shape[0] == 3:  # towards the viewpoint
-            s = ((view[0] - pts[i, 0]) * out[i, 0] + (view[1] - pts[i, 1]) * out[i, 1]
-                 + (view[2] - pts[i, 2]) * out[i, 2])
+            s = ((view[0] - queries[i, 0]) * out[i, 0] + (view[1] - queries[i, 1]) * out[i, 1]
+                 + (view[2] - queries[i, 2]) * out[i, 2])
             if s < 0.0:
                 out[i, 0], out[i, 1], out[i, 2] = -out[i, 0], -out[i, 1], -out[i, 2]
 
 
 def normals(points: np.ndarray, radius: float, max_nn: int,
-            viewpoint: np.ndarray | None = None) -> np.ndarray:
-    """``(N, 3) float64`` unit normals from the hybrid neighbourhoods (see module).
+            viewpoint: np.ndarray | None = None, queries: np.ndarray | None = None
+            ) -> np.ndarray:
+    """``(Q, 3) float64`` unit normals from the hybrid neighbourhoods (see module).
 
     ``viewpoint``: each normal is flipped to face it (Open3D's
     ``orient_normals_towards_camera_location``); None leaves the sign as computed.
+    ``queries``: where the normals are taken (their neighbours are ``points``); None:
+    at every point (``Q = N``).
     """
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-    idx, _, count = radius_knn(pts, pts, radius, max_nn)
-    out = np.zeros((len(pts), 3), np.float64)
+    q = pts if queries is None else np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
+    idx, _, count = radius_knn(pts, q, radius, max_nn)
+    out = np.zeros((len(q), 3), np.float64)
     view = np.zeros(0) if viewpoint is None else np.asarray(viewpoint, np.float64).reshape(3)
-    if len(pts):
-        with _threads():
-            _normals_rows(pts, idx, count, view, out)
+    if len(q) and len(pts):
+        with threads():
+            _normals_rows(pts, q, idx, count, view, out)
     return out
 
 
@@ -473,7 +461,7 @@ def fpfh(points: np.ndarray, point_normals: np.ndarray, radius: float,
     spfh = np.zeros((len(pts), 3 * FPFH_BINS), np.float64)
     out = np.zeros_like(spfh)
     if len(pts):
-        with _threads():
+        with threads():
             _spfh_rows(pts, nrm, idx, count, spfh)
             _fpfh_rows(spfh, idx, d2, count, out)
     return out

@@ -154,9 +154,52 @@ def test_conv_features_and_gradients_are_bit_identical(kind):
         assert torch.equal(got, want)
 
 
+@pytest.mark.parametrize("kind", ["k5", "k3", "down"])
+@pytest.mark.parametrize("c_in", [1, 3])
+def test_table_conv_equals_gather_matmul(kind, c_in):
+    """The compiled table conv (few input channels, no autograd) gives gather_matmul's
+    values to float32 rounding; with autograd the conv takes gather_matmul itself, so its
+    values and gradients are the PyTorch ones exactly."""
+    from integer_ros.model.sparse.conv import gather_matmul
+
+    torch.manual_seed(0)
+    conv = SparseConv3d(c_in, 6, 5 if kind == "k5" else 3, stride=2 if kind == "down" else 1)
+    x0 = levels([lidar_like(3)], "numba")[0]
+    feats = torch.randn(len(x0), c_in, generator=torch.Generator().manual_seed(1))
+    x = SparseTensor(feats, x0.coords, x0.level, x0.cache)
+    if kind == "down":
+        _, table = maps.downsample_map(x, 3)
+    else:
+        table = maps.neighbour_table(x, conv.kernel_size)
+    want = gather_matmul(feats, conv.weight.detach(), table)
+    with torch.no_grad():
+        got = conv(x).feats
+    assert got.shape == want.shape and not torch.equal(got, torch.zeros_like(got))
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    # autograd: the PyTorch path, bit for bit, gradients included
+    leaf = feats.clone().requires_grad_(True)
+    out = conv(SparseTensor(leaf, x0.coords, x0.level, x0.cache)).feats
+    assert torch.equal(out.detach(), want)
+    probe = torch.randn(out.shape, generator=torch.Generator().manual_seed(2))
+    g_feats, g_weight = torch.autograd.grad((out * probe).sum(), [leaf, conv.weight])
+    leaf_ref = feats.clone().requires_grad_(True)
+    weight_ref = conv.weight.detach().clone().requires_grad_(True)
+    ref = gather_matmul(leaf_ref, weight_ref, table)
+    g_ref = torch.autograd.grad((ref * probe).sum(), [leaf_ref, weight_ref])
+    assert torch.equal(g_feats, g_ref[0]) and torch.equal(g_weight, g_ref[1])
+
+
+def test_table_conv_refuses_shapes_that_do_not_fit():
+    with pytest.raises(ValueError, match="do not fit"):
+        kernels.table_conv(np.ones((3, 2), np.float32), np.ones((4, 1, 5), np.float32),
+                           np.zeros((3, 4), np.int64))
+
+
 @pytest.mark.parametrize("threads", [1, 2])
-def test_backbone_features_are_bit_identical(shared_data, threads):
-    """The whole ResUNet (both ways of the pair sum) on a real scan, compiled vs PyTorch."""
+def test_backbone_features_equal_the_pytorch_path(shared_data, threads):
+    """The whole ResUNet (both ways of the pair sum) on a real scan, compiled vs PyTorch:
+    the maps are identical, the compiled first conv sums its taps in another order, so
+    the features agree to float32 rounding."""
     scan = real_scan(shared_data)
     torch.manual_seed(0)
     model = backbone.ResUNet(ModelConfig(channels=(16, 16, 32, 32),
@@ -169,7 +212,7 @@ def test_backbone_features_are_bit_identical(shared_data, threads):
                      for b in ("numba", "torch")]
     finally:
         torch.set_num_threads(saved)
-    assert torch.equal(feats[0], feats[1])
+    torch.testing.assert_close(feats[0], feats[1], rtol=1e-4, atol=2e-5)
 
 
 def test_compiled_sum_refuses_a_row_twice_in_one_tap():
@@ -194,5 +237,6 @@ def test_warm_up_runs_every_kernel():
     bits.warm_up()
     consensus_kernel.warm_up()
     assert kernels._cube_pairs.signatures and kernels._csr.signatures
+    assert kernels._table_conv.signatures
     assert bits._second_order_top.signatures and bits._pack_columns.signatures
     assert consensus_kernel._consensus.signatures

@@ -58,6 +58,25 @@ def test_normals_are_open3d_normals_turned_to_the_viewpoint(keypoints):
     assert np.all(((-keypoints) * ours).sum(axis=1) >= -1e-9)  # faces the sensor
 
 
+def test_normals_at_queries_are_those_rows_of_all_normals(keypoints):
+    every = nb.normals(keypoints, 1.0, 30, viewpoint=np.zeros(3))
+    some = nb.normals(keypoints, 1.0, 30, viewpoint=np.zeros(3), queries=keypoints[::7])
+    np.testing.assert_array_equal(some, every[::7])
+
+
+def test_constraint_ratio_of_strided_normals_is_the_scans(keypoints):
+    """A quarter of the normals (every 4th keypoint) gives the ratio of all of them to
+    within 0.02; a plane stays degenerate."""
+    from integer_ros.registration.degeneracy import constraint_ratio
+
+    full = constraint_ratio(keypoints, 0.9, max_queries=0)
+    part = constraint_ratio(keypoints, 0.9, max_queries=len(keypoints) // 4)
+    assert full > 0.05 and abs(part - full) < 0.02, (full, part)
+    rng = np.random.default_rng(1)
+    plane = np.c_[rng.uniform(-20, 20, (20000, 2)), rng.normal(0, 0.01, 20000)]
+    assert constraint_ratio(plane, 0.9, max_queries=1000) < 0.01
+
+
 def test_normals_of_a_plane_and_of_isolated_points():
     rng = np.random.default_rng(0)
     plane = np.c_[rng.uniform(-3, 3, (500, 2)), np.zeros(500)] @ np.array(

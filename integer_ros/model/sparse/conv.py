@@ -62,7 +62,7 @@ from integer_ros.model.sparse.tensor import (
 __all__ = ["ALGORITHMS", "CoordIndex", "KernelCache", "Pairs", "SparseBatchNorm", "SparseConv3d",
            "SparseConvTranspose3d", "SparseTensor", "VoxelBatch", "cat_features", "coord_index",
            "downsample_coords", "downsample_map", "downsample_pairs", "from_points", "gather_matmul",
-           "kernel_offsets", "neighbour_table", "pair_matmul", "relu", "stride1_pairs",
+           "kernel_offsets", "neighbour_table", "pair_matmul", "relu", "stride1_pairs", "table_conv",
            "upsample_map", "upsample_pairs", "voxelize_fast"]
 
 # Narrower inputs always take the table path (see SparseConv3d.forward).
@@ -194,6 +194,25 @@ def gather_matmul(feats: torch.Tensor, weight: torch.Tensor, table: torch.Tensor
     return _GatherMatmul.apply(feats, weight, table)
 
 
+def table_conv(feats: torch.Tensor, weight: torch.Tensor, table: torch.Tensor,
+               cache: KernelCache) -> torch.Tensor:
+    """:func:`gather_matmul`, compiled where nothing needs its gradient.
+
+    On the CPU with the compiled maps (``cache.maps == "numba"``) and without autograd,
+    :func:`~integer_ros.model.sparse.kernels.table_conv` sums each output row over its
+    taps without gathering the table: the backbone's first conv (one input channel,
+    125 taps) takes ~8 ms on a 20k-voxel scan instead of ~28 at 2 threads. Training and
+    other devices take :func:`gather_matmul` (same values to float32 rounding).
+    """
+    if (cache.maps == "numba" and feats.device.type == "cpu" and feats.dtype == torch.float32
+            and not (torch.is_grad_enabled() and (feats.requires_grad or weight.requires_grad))):
+        from integer_ros.model.sparse import kernels
+
+        return torch.from_numpy(kernels.table_conv(feats.numpy(), weight.detach().numpy(),
+                                                   table.numpy()))
+    return gather_matmul(feats, weight, table)
+
+
 def _init_weight(weight: torch.Tensor) -> None:
     # FCGF: Kaiming normal, fan_out, ReLU gain; fan_out of one tap set = K * C_out
     k, _, c_out = weight.shape
@@ -230,7 +249,7 @@ class SparseConv3d(nn.Module):
                 feats = pair_matmul(x.feats, self.weight, downsample_pairs(x, k), len(coords))
             else:
                 coords, table = downsample_map(x, k)
-                feats = gather_matmul(x.feats, self.weight, table)
+                feats = table_conv(x.feats, self.weight, table, x.cache)
             out = SparseTensor(feats, coords, x.level + 1, x.cache)
         elif k == 1:
             out = x.replace(x.feats @ self.weight[0])
@@ -238,7 +257,7 @@ class SparseConv3d(nn.Module):
             out = x.replace(pair_matmul(x.feats, self.weight, stride1_pairs(x, k), len(x),
                                         identity_tap=k**3 // 2))
         else:
-            out = x.replace(gather_matmul(x.feats, self.weight, neighbour_table(x, k)))
+            out = x.replace(table_conv(x.feats, self.weight, neighbour_table(x, k), x.cache))
         if self.bias is None:
             return out
         # the conv output is fresh: without autograd the bias goes in place

@@ -26,12 +26,17 @@ try:  # a missing numba leaves the PyTorch builders, which give the same maps
 
     VERSION = numba.__version__
     _jit = numba.njit(cache=True, nogil=True)
+    _pjit = numba.njit(cache=True, nogil=True, parallel=True)
+    _prange = numba.prange
 except ImportError:  # pragma: no cover - numba is a pinned dependency
     numba = None
     VERSION = None
+    _prange = range
 
     def _jit(fn):
         return fn
+
+    _pjit = _jit
 
 BACKENDS = ("numba", "torch")
 # Which builder a KernelCache uses when not told: numba where importable.  The variable
@@ -308,6 +313,51 @@ def pairs_table(counts: np.ndarray, ins: np.ndarray, outs: np.ndarray, m_out: in
     return _table(counts, ins, outs, m_out, width, fill_value)
 
 
+# --------------------------------------------------------------------------- convolution
+
+@_pjit
+def _table_conv(feats: np.ndarray, weight: np.ndarray, table: np.ndarray, out: np.ndarray
+                ) -> None:
+    """``out[o] = sum_t feats[table[o, t]] @ weight[t]``; entries ``>= M_in`` read zeros."""
+    m_in, c_in = feats.shape
+    c_out = weight.shape[2]
+    for o in _prange(table.shape[0]):
+        acc = np.zeros(c_out, np.float32)
+        for t in range(table.shape[1]):
+            i = table[o, t]
+            if i >= m_in:
+                continue
+            for ci in range(c_in):
+                x = feats[i, ci]
+                for co in range(c_out):
+                    acc[co] += x * weight[t, ci, co]
+        for co in range(c_out):
+            out[o, co] = acc[co]
+
+
+def table_conv(feats: np.ndarray, weight: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """A sparse conv over a neighbour table without gathering it: ``(M_in, C_in)``,
+    ``(K, C_in, C_out)``, ``(M_out, K)`` -> ``(M_out, C_out)`` float32.
+
+    The value of :func:`~integer_ros.model.sparse.conv.gather_matmul` (table entries
+    ``M_in`` read zeros) with each output row summed tap by tap in one loop, so the
+    ``(M_out, K * C_in)`` gathered matrix is never written: the first conv of the
+    backbone (one input channel, 125 taps) is a read of the table and a few rows of
+    weights per voxel.  Runs on the caller's torch thread count.
+    """
+    from integer_ros.compiled import threads
+
+    feats = np.ascontiguousarray(feats, dtype=np.float32)
+    weight = np.ascontiguousarray(weight, dtype=np.float32)
+    if table.shape[1] != weight.shape[0] or feats.shape[1] != weight.shape[1]:
+        raise ValueError(f"table_conv: table {table.shape}, feats {feats.shape} and weight "
+                         f"{weight.shape} do not fit")
+    out = np.empty((table.shape[0], weight.shape[2]), np.float32)
+    with threads():
+        _table_conv(feats, weight, np.ascontiguousarray(table), out)
+    return out
+
+
 # --------------------------------------------------------------------------- sums
 
 @_jit
@@ -371,3 +421,5 @@ def warm_up() -> None:
     _, dc, di, do = downsample(coords, keys, lo, strides)
     pairs_table(dc, di, do, 2, 27, 3)
     csr_structure(outs, counts, 3)
+    table_conv(np.ones((2, 1), np.float32), np.ones((2, 1, 2), np.float32),
+               np.array([[0, 2], [1, 0]], np.int64))

@@ -14,11 +14,10 @@ distances come from a matmul expansion).
 
 from __future__ import annotations
 
-import os
-from contextlib import contextmanager
-
 import numpy as np
 import torch
+
+from integer_ros.compiled import threads  # noqa: F401  (callers use bits.threads)
 
 try:  # the estimator falls back to a GEMM without numba
     import numba
@@ -27,10 +26,6 @@ try:  # the estimator falls back to a GEMM without numba
     from numba.extending import intrinsic
 
     AVAILABLE = True
-    # OpenMP first: thread safe for calls from several threads (the node's workers), and
-    # no warning about an old TBB on the way
-    if "NUMBA_THREADING_LAYER" not in os.environ:
-        numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
     _jit = numba.njit(cache=True, nogil=True)
     _pjit = numba.njit(cache=True, nogil=True, parallel=True)
 
@@ -229,20 +224,6 @@ def second_order_top_bits(row_bits: np.ndarray, col_bits: np.ndarray, n: int, k:
     idx = np.empty((s, k), np.int64)
     _second_order_top(np.ascontiguousarray(row_bits), col_bits, n, vals, idx)
     return torch.from_numpy(vals), torch.from_numpy(idx)
-
-
-@contextmanager
-def threads(num: int):
-    """numba's parallel loops on ``num`` threads (the caller's torch count) meanwhile."""
-    if not AVAILABLE:
-        yield
-        return
-    saved = numba.get_num_threads()
-    numba.set_num_threads(max(1, min(num, numba.config.NUMBA_NUM_THREADS)))
-    try:
-        yield
-    finally:
-        numba.set_num_threads(saved)
 
 
 def warm_up() -> None:

@@ -1,0 +1,41 @@
+"""numba, where importable: the thread budget that every compiled parallel loop shares.
+
+The compiled kernels (sparse maps and convolutions, neighbourhoods, SC2-PCR) run their
+parallel loops on the caller's torch thread count, so one ``model.num_threads`` budgets
+a process's cores; OpenMP is the first threading layer asked for (thread safe for calls
+from several threads, as the register node's pipeline makes them).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from contextlib import contextmanager
+
+try:  # every caller keeps a PyTorch or Open3D path without numba
+    import numba
+
+    AVAILABLE = True
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+except ImportError:  # pragma: no cover - numba is a pinned dependency
+    numba = None
+    AVAILABLE = False
+
+
+@contextmanager
+def threads(num: int | None = None):
+    """numba's parallel loops on ``num`` threads meanwhile; ``None``: torch's thread
+    count where torch is loaded, else numba's default (all cores)."""
+    if num is None:
+        torch = sys.modules.get("torch")
+        num = torch.get_num_threads() if torch is not None else None
+    if not AVAILABLE or num is None:
+        yield
+        return
+    saved = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(num, numba.config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(saved)
