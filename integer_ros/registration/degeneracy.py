@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
 # Normals taken at most at this many keypoints, evenly strided through the scan (their
 # neighbourhoods come from all of them): the mean of n n^T over a spread subset is the
 # scan's to within ~0.01 of the ratio, at a third of the time of a 14k-voxel scan.
