@@ -14,8 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 # Normals taken at most at this many keypoints, evenly strided through the scan (their
-# neighbourhoods come from all of them): the mean of n n^T over a spread subset is the
-# scan's to within ~0.01 of the ratio, at a third of the time of a 14k-voxel scan.
+# neighbourhoods come from all of them): on the 11 real KITTI scans (18-20k keypoints,
+# ratios 0.38-0.40) the ratio moves by at most 0.013, and the check takes 16 ms instead
+# of 37 at 2 threads.
 MAX_QUERIES = 4096
 
 
