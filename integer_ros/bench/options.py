@@ -22,3 +22,4 @@ class BenchOptions:
     ddp_device: str = "cpu"
     baseline: bool = False  # stages, sc2pcr: add a cpu-baseline column (pure-PyTorch kernels)
     weights: str = ""  # stages: comma list of checkpoints timed side by side; "": the bench network
+    samples: int = 0  # stages: matched samples per scan; 0: the CLI's (5000); the node takes 2000

@@ -122,12 +122,12 @@ def _widths(mcfg) -> dict:
     return {"channels": list(mcfg.channels), "tr_channels": list(mcfg.tr_channels)}
 
 
-def _networks(device: str, weights: tuple[str, ...]) -> dict:
+def _networks(device: str, weights: tuple[str, ...], overrides: list[str]) -> dict:
     """``{label: (model, ModelConfig, weights path, Registrator)}``: the bench network for
     ``()``, else one per checkpoint (``default``: the shipped weights), labelled by file stem."""
     if not weights:
         model, mcfg, path = bench_model(device)
-        return {"": (model, mcfg, path, bench_registrator(device)[0])}
+        return {"": (model, mcfg, path, bench_registrator(device, overrides=overrides)[0])}
     from integer_ros.model.checkpoint import model_from_checkpoint, resolve_checkpoint
 
     nets = {}
@@ -136,7 +136,7 @@ def _networks(device: str, weights: tuple[str, ...]) -> dict:
         if path is None:
             raise BenchError(f"--weights '{spec}' names no checkpoint")
         model, meta = model_from_checkpoint(path, device)
-        reg, _ = bench_registrator(device)
+        reg, _ = bench_registrator(device, overrides=overrides)
         reg.load_weights(path)
         nets[path.stem] = (model, meta["model_cfg"], str(path), reg)
     if len(nets) < len(weights):
@@ -145,7 +145,8 @@ def _networks(device: str, weights: tuple[str, ...]) -> dict:
 
 
 def bench_device(device: str, repeats: int, points: int, source: str, warmup: int = 1,
-                 variants: tuple[str, ...] = ("new",), weights: tuple[str, ...] = ()) -> dict:
+                 variants: tuple[str, ...] = ("new",), weights: tuple[str, ...] = (),
+                 samples: int = 0) -> dict:
     """Per-stage statistics on ``device``: ``{variant: {stage: stats_ms}}``, plus the setup.
 
     Each run times every variant (kernels) of every network on the same pair, one after
@@ -154,7 +155,7 @@ def bench_device(device: str, repeats: int, points: int, source: str, warmup: in
     """
     from integer_ros.bench.common import synchronize
 
-    nets = _networks(device, weights)
+    nets = _networks(device, weights, [f"matching.num_samples={samples}"] if samples else [])
     keys = [(v, label) for label in nets for v in variants]
     name = {(v, label): v if len(nets) == 1 else f"{v}:{label}" for v, label in keys}
     first = next(iter(nets.values()))
@@ -207,7 +208,7 @@ def run(args: BenchOptions) -> dict:
         variants = ("new", "baseline") if args.baseline and dev == "cpu" else ("new",)
         weights = tuple(w.strip() for w in args.weights.split(",") if w.strip())
         per_dev[dev] = bench_device(dev, args.repeats, args.points, args.scan_source,
-                                    variants=variants, weights=weights)
+                                    variants=variants, weights=weights, samples=args.samples)
     columns = {}
     for dev, r in per_dev.items():
         for key, stats in r["stats"].items():

@@ -54,6 +54,9 @@ def add_verbs(sub) -> None:
     p.add_argument("--weights", default="",
                    help="stages: comma list of checkpoints ('default': the shipped weights) "
                         "timed side by side, runs interleaved, a column each")
+    p.add_argument("--samples", type=int, default=0,
+                   help="stages: matched samples per scan (0: the CLI's 5000; the register "
+                        "node takes 2000)")
     p.add_argument("--cpu-isa", choices=("native", "avx2", "avx512"), default="native",
                    help="cap oneDNN and MKL at this instruction set; avx2/avx512 also keep "
                         "the SC2 product off AMX (what a CPU without AMX runs)")
@@ -135,9 +138,10 @@ def run_bench(args: argparse.Namespace) -> int:
     if wanted is None:
         return 2
     counts = _thread_counts(args.threads)
-    if args.repeats < 1 or counts is None or args.points < 0 or args.pairs < 1:
+    if (args.repeats < 1 or counts is None or args.points < 0 or args.pairs < 1
+            or args.samples < 0):
         print("integer-ros bench: --repeats and --pairs must be >= 1, --threads (a comma "
-              "list) and --points >= 0")
+              "list), --points and --samples >= 0")
         return 2
     from integer_ros.bench.kernels import apply_isa
 

@@ -56,6 +56,14 @@ def test_stages_section_times_every_stage_and_names_weights_and_threads(
         assert res["weights"].endswith(".pt")
     assert data["machine"]["torch_threads"] == 1 and "torch_threads 1" in text
     assert f"weights: {res['weights']}" in text and "kernel maps" in text
+    assert res["num_samples"] == 5000 and "5000 matched samples" in text
+
+
+def test_stages_section_matches_the_samples_asked_for(tmp_path, capsys, one_torch_thread):
+    data, text = bench(tmp_path, capsys, "--sections", "stages", "--threads", "1", *QUICK,
+                       "--samples", "400")
+    assert data["stages"]["num_samples"] == 400 and "400 matched samples" in text
+    assert main(["bench", "--sections", "stages", *QUICK, "--samples", "-1"]) == 2
 
 
 def test_stages_section_times_several_networks_side_by_side(tmp_path, capsys, one_torch_thread):
