@@ -218,10 +218,20 @@ class DistillConfig:
     temperature: float = 0.05  # of the matching softmax (descriptors have unit norm)
     source_samples: int = 1024  # source voxels whose matching distribution is learned
     target_samples: int = 4096  # target voxels it is taken over
+    # > 0: the student sees each scan turned by its own further yaw from
+    # [-student_turn_deg, student_turn_deg] (voxelised again), the teacher sees it as drawn;
+    # each student voxel learns the teacher's descriptor of the voxel its point lies in, and
+    # the matching term compares a pair the student sees turned apart with the teacher's
+    # upright one: one description for every heading. 0: both see the same voxels
+    student_turn_deg: float = 0.0
+    # checkpoint the student starts from (its widths must be model.channels/tr_channels);
+    # "": fresh weights of model.seed
+    init: str = ""
 
     def __post_init__(self) -> None:
         _check(self.steps >= 0 and self.max_seconds >= 0,
                "distill: need steps >= 0, max_seconds >= 0")
+        _check(0 <= self.student_turn_deg <= 180, "distill.student_turn_deg must be in [0, 180]")
         _check(self.max_gap >= 0, "distill.max_gap must be >= 0")
         _check(0 <= self.yaw_deg <= 180, "distill.yaw_deg must be in [0, 180]")
         _check(self.feature_weight >= 0 and self.relation_weight >= 0

@@ -12,7 +12,11 @@ same voxels of the same two scans, so every target is exact. One step::
     loss    = feature_weight * feature + relation_weight * match
 
 The feature term alone makes the student's descriptors close to the teacher's; the match
-term keeps their order, which is what nearest-neighbour matching reads. The student's
+term keeps their order, which is what nearest-neighbour matching reads. With
+``student_turn_deg`` the student sees each scan turned again by its own yaw and
+voxelised anew; its voxel's point lies in one of the teacher's voxels, whose descriptor
+is its target (:func:`teacher_rows`), so the two scans the student matches are turned
+apart while the teacher's are not. The student's
 widths are ``model.channels`` / ``model.tr_channels`` of the config; the teacher's come
 from its checkpoint. Every step's randomness is a function of (seed, step), so a killed
 run resumed with ``--resume`` draws what an uninterrupted one drew.
@@ -106,6 +110,15 @@ def draw_pair(rng: np.random.Generator, stores: list[FrameStore], max_gap: int
     return k, i, min(i + int(rng.integers(0, max_gap + 1)), len(stores[k]) - 1)
 
 
+def teacher_rows(cloud: np.ndarray, point_index: np.ndarray, voxel_size: float) -> np.ndarray:
+    """For each voxel of a turned copy of ``cloud`` (its points ``point_index``), the row
+    of the voxel of ``cloud`` that holds the same point: the teacher's voxels are those
+    of :func:`~integer_ros.registration.preprocess.voxelize`, rows in its order."""
+    from integer_ros.registration.preprocess import voxelize
+
+    return voxelize(cloud, voxel_size)[2][point_index]
+
+
 def _rows(n: int, k: int, rng: np.random.Generator) -> torch.Tensor:
     return torch.as_tensor(rng.choice(n, min(n, k), replace=False))
 
@@ -123,6 +136,22 @@ def _teacher(cfg: TrainConfig, device: torch.device):
     return model.eval(), meta
 
 
+def _start_from(model, cfg: TrainConfig, device: torch.device) -> None:
+    """Load ``distill.init`` into the fresh student; its widths must be the config's."""
+    from integer_ros.model.checkpoint import load_checkpoint, load_weights, resolve_checkpoint
+
+    path = resolve_checkpoint(cfg.distill.init)
+    if path is None:
+        raise CheckpointError(f"distill.init '{cfg.distill.init}' names no checkpoint")
+    state = load_checkpoint(path, device)
+    widths = {k: list(state["model_config"].get(k, ())) for k in ("channels", "tr_channels")}
+    if widths != {"channels": list(cfg.model.channels),
+                  "tr_channels": list(cfg.model.tr_channels)}:
+        raise ConfigError(f"distill.init {path} has widths {widths}, the config "
+                          f"{list(cfg.model.channels)}/{list(cfg.model.tr_channels)}")
+    load_weights(model, state, str(path))
+
+
 class DistillStep(Optimised):
     """The student, its optimizer, and one step of distillation."""
 
@@ -132,6 +161,8 @@ class DistillStep(Optimised):
                               f"teacher's {teacher.final.weight.shape[2]}")
         self.cfg, self.teacher, self.device = cfg, teacher, device
         self.model = build_model(cfg.model, cfg.seed, device)
+        if cfg.distill.init:
+            _start_from(self.model, cfg, device)
         super().__init__(self.model, cfg.distill.optim, cfg.distill.steps)
 
     def step(self, stores: list[FrameStore], step: int) -> DistillStats:
@@ -147,8 +178,17 @@ class DistillStep(Optimised):
         batch = from_points(clouds, c.data.voxel_size, self.device, self.model.in_channels)
         with torch.no_grad():
             teacher = [f for _, f in forward_voxels(self.teacher, batch)]
+        seen = batch
+        if c.distill.student_turn_deg > 0:  # the student's own turn of each scan
+            limit = c.distill.student_turn_deg
+            turned = [cl @ yaw_rotation(math.radians(rng.uniform(-limit, limit))).T.astype(
+                np.float32) for cl in clouds]
+            seen = from_points(turned, c.data.voxel_size, self.device, self.model.in_channels)
+            teacher = [t[torch.as_tensor(teacher_rows(cl, idx, c.data.voxel_size),
+                                         device=self.device)]
+                       for t, cl, idx in zip(teacher, clouds, seen.point_index)]
         self.model.train()
-        student = [f for _, f in forward_voxels(self.model, batch)]
+        student = [f for _, f in forward_voxels(self.model, seen)]
         a = _rows(len(teacher[0]), c.distill.source_samples, rng)
         b = _rows(len(teacher[1]), c.distill.target_samples, rng)
         loss, parts = distill_loss((student[0], student[1]), (teacher[0], teacher[1]),

@@ -176,3 +176,60 @@ def test_teacher_must_exist_and_share_the_descriptor_width(tmp_path, sequence, t
         distill(_config(tmp_path, sequence, "none"), tmp_path / "a")
     with pytest.raises(ConfigError, match="out_channels"):
         distill(_config(tmp_path, sequence, teacher, "model.out_channels=8"), tmp_path / "b")
+
+
+def test_teacher_rows_find_the_voxel_each_turned_point_lies_in():
+    from integer_ros.geometry import yaw_rotation
+    from integer_ros.model.sparse.tensor import from_points
+    from integer_ros.registration.preprocess import voxelize
+    from integer_ros.train.distill import teacher_rows
+
+    rng = np.random.default_rng(0)
+    cloud = np.c_[rng.uniform(-30, 30, (5000, 2)), rng.uniform(-2, 4, 5000)].astype(np.float32)
+    coords = voxelize(cloud, 0.3)[0]
+    same = from_points([cloud], 0.3)
+    np.testing.assert_array_equal(teacher_rows(cloud, same.point_index[0], 0.3),
+                                  np.arange(len(coords)))
+    turned = cloud @ yaw_rotation(np.radians(73.0)).T.astype(np.float32)
+    seen = from_points([turned], 0.3)
+    rows = teacher_rows(cloud, seen.point_index[0], 0.3)
+    assert len(rows) == len(seen.keypoints[0]) != len(coords)  # voxelised anew
+    back = seen.keypoints[0] @ yaw_rotation(np.radians(73.0)).astype(np.float32)  # R^T k
+    inside = np.all(np.floor(back / 0.3).astype(np.int64) == coords[rows], axis=1)
+    assert inside.mean() > 0.99  # the rest sit on a voxel face, a float rounding away
+    np.testing.assert_array_equal(coords[rows], np.floor(cloud[seen.point_index[0]] / 0.3))
+
+
+def test_a_turned_student_learns_the_upright_teacher(tmp_path, sequence, teacher,
+                                                     one_torch_thread):
+    """With student_turn_deg the student, started from given weights, gets closer to the
+    teacher's descriptors of the same points seen upright while it sees them turned."""
+    from integer_ros.geometry import yaw_rotation
+    from integer_ros.io.kitti import open_sequence
+    from integer_ros.model.backbone import extract_features
+    from integer_ros.model.checkpoint import model_from_checkpoint
+    from integer_ros.model.sparse.tensor import from_points
+    from integer_ros.train.distill import distill, teacher_rows
+
+    turned = ("distill.student_turn_deg=180.0", "distill.yaw_deg=0.0")
+    start = distill(_config(tmp_path, sequence, teacher, "distill.steps=0"), tmp_path / "zero")
+    result = distill(_config(tmp_path, sequence, teacher, "distill.steps=40",
+                             "distill.optim.lr=0.01", f"distill.init={start.student}", *turned),
+                     tmp_path / "run")
+    points = open_sequence(sequence).read(3).points.astype(np.float32)
+    view = points @ yaw_rotation(np.radians(120.0)).T.astype(np.float32)
+    rows = teacher_rows(points, from_points([view], 0.3).point_index[0], 0.3)
+    target = extract_features(model_from_checkpoint(teacher)[0], points, 0.3)[1][rows]
+
+    def cosine(path):
+        return float((extract_features(model_from_checkpoint(path)[0], view, 0.3)[1]
+                      * target).sum(1).mean())
+
+    before, after = cosine(start.student), cosine(result.student)
+    assert after > before + 0.15, (before, after)
+    with pytest.raises(ConfigError, match="widths"):
+        distill(_config(tmp_path, sequence, teacher, "distill.steps=1",
+                        f"distill.init={teacher}"), tmp_path / "wide")
+    with pytest.raises(CheckpointError, match="does not exist"):
+        distill(_config(tmp_path, sequence, teacher, "distill.steps=1",
+                        f"distill.init={tmp_path / 'none.pt'}"), tmp_path / "missing")
