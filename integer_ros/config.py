@@ -47,6 +47,8 @@ class WeightsConfig:
     """
 
     # "default": the bundled weights; "narrow": the bundled distilled student (faster);
+    # "turned": the narrow student that describes a scan alike at any heading (sensors that
+    # turn: hand-held, small robots; it loses far car pairs, docs/RESULTS.md);
     # "" or "none": no weights (learned -> FPFH fallback); otherwise a path to a checkpoint
     # written by `integer-ros train` or `integer-ros distill`.
     checkpoint: str = "default"

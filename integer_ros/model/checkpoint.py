@@ -30,7 +30,8 @@ REQUIRED_KEYS = ("format", "format_version", "weights", "model_config", "train_c
 _WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 # names ``model.checkpoint`` takes for the bundled files (docs/TRAINING.md has their recipes)
 BUNDLED = {"default": "student_kitti.pt",  # the KITTI recipe's student
-           "narrow": "student_kitti_narrow.pt"}  # distilled from it, half the parameters
+           "narrow": "student_kitti_narrow.pt",  # distilled from it, half the parameters
+           "turned": "student_kitti_turned.pt"}  # narrow, taught one description per heading
 
 
 def default_checkpoint_path() -> Path:

@@ -1,0 +1,44 @@
+"""Several weights scored pose-free on one bag without poses: agreement with FPFH +
+SC2-PCR + ICP references, RR per time-gap bin and mRR (the scoring of
+`integer-ros adapt-experiment`), with the range crop derived from the bag.
+
+    python scripts/posefree_compare.py BAG default,narrow,turned [--per-bin 12] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("bag")
+    p.add_argument("weights", help="comma list: bundled names or checkpoint paths")
+    p.add_argument("--per-bin", type=int, default=12, help="pairs per time-gap bin")
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    args = p.parse_args()
+
+    from integer_ros.model.checkpoint import resolve_checkpoint
+    from integer_ros.ros.tools.adapt_experiment import posefree_reference, score_posefree
+    from integer_ros.train.adapt.settings import bag_settings
+
+    bag = Path(args.bag)
+    settings = bag_settings(bag)
+    print(settings.describe())
+    registration = ("data", "sc2pcr", "matching", "registration", "fpfh")
+    overrides = [o for o in settings.overrides() if o.split(".")[0] in registration]
+    overrides.append(f"model.num_threads={args.threads}")
+    ref = posefree_reference(bag, args.per_bin, overrides, "time")
+    weights = {w: resolve_checkpoint(w) for w in args.weights.split(",") if w}
+    scores = score_posefree(weights, ref, overrides, print)
+    bins = list(next(iter(scores.values()))["bins"])
+    print("| weights | " + " | ".join(bins) + " | mRR |")
+    for name, s in scores.items():
+        print(f"| {name} | " + " | ".join(f"{s['bins'][b]['rr']:.1f}" for b in bins)
+              + f" | {s['mrr']:.1f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
