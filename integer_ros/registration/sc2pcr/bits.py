@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from integer_ros.compiled import threads  # noqa: F401  (callers use bits.threads)
+from integer_ros.compiled import threads
 
 try:  # the estimator falls back to a GEMM without numba
     import numba

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from integer_ros.compiled import threads
 from integer_ros.registration.sc2pcr import bits
 
 # Rows of the (N, N) matrices built per block: 256 K elements (1 MB of float32 per
@@ -71,7 +72,7 @@ def compatibility(src: torch.Tensor, tgt: torch.Tensor, d_thr: float,
     n = len(src)
     soft = torch.empty(n, n, dtype=torch.float32, device=src.device) if out is None else out
     if col_bits is not None and hard is None and src.device.type == "cpu" and bits.AVAILABLE:
-        with bits.threads(torch.get_num_threads()):
+        with threads(torch.get_num_threads()):
             return bits.soft_and_bits(src.float(), tgt.float(), d_thr, soft, col_bits)
     src_l, src_r = _augmented(src)  # (N, 5) x2
     tgt_l, tgt_r = _augmented(tgt)

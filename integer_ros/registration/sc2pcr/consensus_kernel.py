@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from integer_ros.compiled import threads
 from integer_ros.registration.sc2pcr import bits
 
 AVAILABLE = bits.AVAILABLE
@@ -161,6 +162,6 @@ def warm_up() -> None:
     if not AVAILABLE:
         return
     points = torch.rand(8, 3)
-    with bits.threads(1):
+    with threads(1):
         consensus(points, points, torch.arange(2), torch.zeros(2, 4, dtype=torch.int64) + 1,
                   3, 0.6, 20, 1e-4)

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from integer_ros.compiled import threads
 from integer_ros.config import SC2PCRConfig
 from integer_ros.registration.matching import sample_indices
 from integer_ros.registration.sc2pcr import bits, consensus_kernel, upper
@@ -360,7 +361,7 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     seeds = select_seeds(src, scores, cfg.nms_radius, max(1, int(n * cfg.seed_ratio)))  # (S,)
     clock.lap("seeds")
     if col_bits is not None:  # compiled: stage-1 sets straight from the popcounts,
-        with bits.threads(torch.get_num_threads()):  # then stage 2 and weights per seed
+        with threads(torch.get_num_threads()):  # then stage 2 and weights per seed
             # the seeds' rows are their columns (C is symmetric)
             _, first = bits.second_order_top_bits(col_bits[seeds.numpy()], col_bits, n,
                                                   min(cfg.k1, n))  # (S, k1)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from integer_ros.compiled import threads
 from integer_ros.registration.sc2pcr import bits
 from integer_ros.registration.sc2pcr.compatibility import power_iteration
 
@@ -161,7 +162,7 @@ def soft_upper(src: torch.Tensor, tgt: torch.Tensor, d_thr: float, tri: torch.Te
     if tri.numel() != triangle_size(n):
         raise ValueError(f"tri must hold {triangle_size(n)} entries, got {tri.numel()}")
     up = np.empty_like(col_bits)  # the triangle's rows, packed
-    with bits.threads(torch.get_num_threads()):
+    with threads(torch.get_num_threads()):
         _soft_upper(bits.columns(src, tgt), 1.0 / (d_thr * d_thr), tri.numpy(), up)
         _columns_of_upper(up, col_bits)
     return tri
@@ -177,7 +178,7 @@ def leading_eigenvector_upper(tri: torch.Tensor, n: int, iters: int = 20,
         ``(n,) float32`` unit-norm vector.
     """
     a = tri.numpy()
-    with bits.threads(torch.get_num_threads()):
+    with threads(torch.get_num_threads()):
         partial = np.zeros((numba.get_num_threads(), n), np.float32)
 
         def times(u: torch.Tensor) -> torch.Tensor:  # (N, 1) -> C @ u
@@ -195,6 +196,6 @@ def warm_up() -> None:
     points = torch.rand(70, 3)
     tri = torch.zeros(triangle_size(70))
     col_bits = np.zeros((70, bits.words(70)), np.uint64)
-    with bits.threads(1):
+    with threads(1):
         soft_upper(points, points, 0.6, tri, col_bits)
         leading_eigenvector_upper(tri, 70, 3, 1e-4)
