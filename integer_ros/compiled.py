@@ -26,16 +26,20 @@ except ImportError:  # pragma: no cover - numba is a pinned dependency
 @contextmanager
 def threads(num: int | None = None):
     """numba's parallel loops on ``num`` threads meanwhile; ``None``: torch's thread
-    count where torch is loaded, else numba's default (all cores)."""
+    count where torch is loaded, else numba's default (all cores). Yields the count
+    in effect (1 without numba)."""
     if num is None:
         torch = sys.modules.get("torch")
         num = torch.get_num_threads() if torch is not None else None
-    if not AVAILABLE or num is None:
-        yield
+    if not AVAILABLE:
+        yield 1
+        return
+    if num is None:
+        yield numba.get_num_threads()
         return
     saved = numba.get_num_threads()
     numba.set_num_threads(max(1, min(num, numba.config.NUMBA_NUM_THREADS)))
     try:
-        yield
+        yield numba.get_num_threads()
     finally:
         numba.set_num_threads(saved)

@@ -9,8 +9,9 @@ Stages, on KITTI-size scans (real when present, see :func:`~.common.load_scans`)
                first forward of a fresh tensor builds them, so this is that forward minus
                a second one on the same tensor (maps cached); its median is the median of
                those differences
-  backbone     the ResUNet forward with the maps cached (integer_ros.model.backbone), per scan
-  matching     one-way NN between ``matching.num_samples`` sampled features, per pair
+  backbone     the ResUNet's features of the ``matching.num_samples`` sampled voxels with the
+               maps cached (ResUNet.features_at, as the registrator runs it), per scan
+  matching     one-way NN between the two scans' sampled features, per pair
   sc2pcr       SC2-PCR on those correspondences, per pair
   total        Registrator.register(source, target), raw scans in, per pair
 
@@ -60,7 +61,7 @@ def _message(points: np.ndarray):
 
 
 def _scan_stages(model, points, reg, device, sync) -> tuple[dict, object, np.ndarray]:
-    """Seconds of the per-scan stages of one scan; its features and keypoints."""
+    """Seconds of the per-scan stages of one scan; its sample's features and keypoints."""
     import torch
 
     from integer_ros.io.pointcloud2 import cloud_from_msg
@@ -81,36 +82,37 @@ def _scan_stages(model, points, reg, device, sync) -> tuple[dict, object, np.nda
         batch = from_points([pts], d.voxel_size, device, model.in_channels)
         sync()
         out["voxelise"] = time.perf_counter() - t0
+        sample = reg._sample(len(batch.tensor))
+        rows = torch.as_tensor(sample, device=device)
         t0 = time.perf_counter()
-        model(batch.tensor)  # builds the kernel maps of this tensor's cache
+        model.features_at(batch.tensor, rows)  # builds the kernel maps of this tensor's cache
         sync()
         cold = time.perf_counter() - t0
         t0 = time.perf_counter()
-        feats = model(batch.tensor).feats  # (M, D), maps cached
+        feats = model.features_at(batch.tensor, rows)  # (S, D), maps cached
         sync()
         out["backbone"] = time.perf_counter() - t0
     out["kernel maps"] = max(cold - out["backbone"], 0.0)
-    return out, feats, batch.keypoints[0]
+    return out, feats, batch.keypoints[0][sample]
 
 
 def _pair_stages(reg, src, tgt, device, sync) -> dict:
-    """Seconds of matching and SC2-PCR on a described pair ``(feats, keypoints)``."""
+    """Seconds of matching and SC2-PCR on a described pair ``(feats, keypoints)`` of the
+    two samples."""
     import torch
 
-    from integer_ros.registration.matching import match_features, sample_indices
+    from integer_ros.registration.matching import match_features
     from integer_ros.registration.sc2pcr.estimator import sc2pcr
 
     c = reg.cfg
     (fs, ks), (ft, kt) = src, tgt
-    n, seed = c.matching.num_samples, c.registration.seed
-    i, j = (sample_indices(len(k), n, seed, device) for k in (ks, kt))
     out = {}
     t0 = time.perf_counter()
-    si, ti, _ = match_features(fs[i], ft[j], mode=c.matching.mode, topk=c.matching.topk)
+    si, ti, _ = match_features(fs, ft, mode=c.matching.mode, topk=c.matching.topk)
     sync()
     out["matching"] = time.perf_counter() - t0
-    a = torch.as_tensor(ks, device=device)[i[si]]
-    b = torch.as_tensor(kt, device=device)[j[ti]]
+    a = torch.as_tensor(ks, device=device)[si]
+    b = torch.as_tensor(kt, device=device)[ti]
     t0 = time.perf_counter()
     sc2pcr(a, b, c.sc2pcr, seed=c.registration.seed)
     sync()

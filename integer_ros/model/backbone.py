@@ -15,7 +15,7 @@ defaults ``channels = (32, 64, 128, 256)``, ``tr_channels = (64, 64, 64, 128)``)
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from integer_ros.config import ModelConfig
+from integer_ros.model.sparse import subset
 from integer_ros.model.sparse.conv import (
     SparseBatchNorm,
     SparseConv3d,
@@ -31,8 +32,10 @@ from integer_ros.model.sparse.conv import (
     VoxelBatch,
     cat_features,
     from_points,
+    pair_matmul,
     relu,
 )
+from integer_ros.model.sparse.maps import stride1_pairs, upsample_pairs
 
 
 def _relu_own(x: SparseTensor) -> SparseTensor:
@@ -103,15 +106,63 @@ class ResUNet(nn.Module):
 
     def forward(self, x: SparseTensor) -> SparseTensor:
         """Level-0 tensor in (``in_channels`` wide), same voxels out."""
+        s1, out = self._to_level1(x)
+        out = cat_features(self.dec2(out, s1), s1)
+        out = self.final(_relu_own(self.conv1_tr(out)))
+        return out.replace(F.normalize(out.feats, dim=1))
+
+    def features_at(self, x: SparseTensor, rows: torch.Tensor) -> torch.Tensor:
+        """``forward(x).feats[rows]``: the descriptors of some voxels, ``(len(rows), D)``.
+
+        ``rows`` are ascending indices into ``x``'s voxels.  Without autograd on the
+        pairs path (CPU) the last level runs only where the output reads it
+        (:mod:`~integer_ros.model.sparse.subset`): on a 20k-voxel scan with 2000 rows it
+        costs about half.  Otherwise the full forward, indexed.  The same values to
+        float32 rounding either way.
+        """
+        if torch.is_grad_enabled() or not x.cache.use_pairs(x.feats.device) or len(x) == 0:
+            return self.forward(x).feats.index_select(0, rows)
+        s1, coarse = self._to_level1(x)
+        return F.normalize(self._head_at(coarse, s1, rows), dim=1)
+
+    def _to_level1(self, x: SparseTensor) -> tuple[SparseTensor, SparseTensor]:
+        """The level-0 skip and the decoder's level-1 output (with its skip)."""
         s1 = self.enc1(x)
         s2 = self.enc2(s1)
         s4 = self.enc3(s2)
         s8 = self.enc4(s4)
         out = cat_features(self.dec4(s8, s4), s4)
-        out = cat_features(self.dec3(out, s2), s2)
-        out = cat_features(self.dec2(out, s1), s1)
-        out = self.final(_relu_own(self.conv1_tr(out)))
-        return out.replace(F.normalize(out.feats, dim=1))
+        return s1, cat_features(self.dec3(out, s2), s2)
+
+    def _head_at(self, coarse: SparseTensor, s1: SparseTensor, rows: torch.Tensor
+                 ) -> torch.Tensor:
+        """dec2 (transposed conv, BN, residual block), cat, conv1_tr and final at ``rows``
+        only, unnormalised; inference on the pairs path."""
+        m = len(s1)
+        near = stride1_pairs(s1, 3)
+        r1 = subset.dilate(near, rows, m)  # what the block's second conv reads
+        r2 = subset.dilate(near, r1, m)  # what its first conv reads
+        stage, block = self.dec2, self.dec2.block
+        up = subset.restrict(upsample_pairs(coarse, s1), r2, m)
+        y = pair_matmul(coarse.feats, stage.conv.weight, up, len(r2))
+        if stage.conv.bias is not None:
+            y = y + stage.conv.bias
+        y = _bn(stage.norm, y)
+        centre = 13  # the k3 kernel's centre tap
+        h = pair_matmul(y, block.conv1.weight,
+                        subset.restrict(near, r1, m, r2, m, centre), len(r1))
+        h = _bn(block.norm1, h).relu_()
+        out = pair_matmul(h, block.conv2.weight,
+                          subset.restrict(near, rows, m, r1, m, centre), len(rows))
+        out = _bn(block.norm2, out).add_(y.index_select(0, subset.positions(r2, m)[rows]))
+        out = torch.cat([out.relu_(), s1.feats.index_select(0, rows)], dim=1)
+        out = (out @ self.conv1_tr.weight[0]).relu_()
+        return torch.addmm(self.final.bias, out, self.final.weight[0])
+
+
+def _bn(norm: SparseBatchNorm, feats: torch.Tensor) -> torch.Tensor:
+    """A sparse batch norm applied to bare features (eval mode: per row)."""
+    return nn.BatchNorm1d.forward(norm, feats)
 
 
 def _device_of(model: nn.Module, device: torch.device | str | None) -> torch.device:
@@ -150,6 +201,32 @@ def forward_voxels(model: ResUNet, batch: VoxelBatch) -> list[tuple[np.ndarray, 
         return [(kp, batch.tensor.feats.new_zeros(0, width)) for kp in batch.keypoints]
     feats = model(batch.tensor).feats  # (M, D)
     return list(zip(batch.keypoints, batch.split(feats)))
+
+
+def extract_sampled(model: ResUNet, points: np.ndarray, voxel_size: float,
+                    choose: Callable[[int], np.ndarray],
+                    device: torch.device | str | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
+    """Features of some voxels of one cloud for registration: eval mode, no autograd.
+
+    Args:
+        choose: given the voxel count ``M``, the ascending rows wanted.
+
+    Returns:
+        keypoints: ``(M, 3) float32``, one real point per occupied voxel.
+        rows: ``(S,) int64``, what ``choose`` gave.
+        feats: ``(S, D)`` unit-norm features of ``keypoints[rows]`` on ``device``, those of
+            :func:`extract_features` (:meth:`ResUNet.features_at` computes only them).
+    """
+    model.eval()
+    with torch.no_grad():
+        batch = from_points([points], voxel_size, _device_of(model, device), model.in_channels)
+        rows = np.asarray(choose(len(batch.tensor)), dtype=np.int64)
+        if len(batch.tensor) == 0:
+            return batch.keypoints[0], rows, batch.tensor.feats.new_zeros(
+                0, model.final.weight.shape[2])
+        index = torch.as_tensor(rows, device=batch.tensor.feats.device)
+        return batch.keypoints[0], rows, model.features_at(batch.tensor, index)
 
 
 def extract_features(model: ResUNet, points: np.ndarray, voxel_size: float,

@@ -2,8 +2,9 @@
 
 Steps for one pair (each a small core module):
   1. preprocess: finite, range crop, point cap          (preprocess.py)
-  2. describe each scan once: learned student features   (model/backbone.py) or FPFH (fpfh.py),
-     then a seeded sample of ``matching.num_samples`` keypoints
+  2. describe each scan once: a seeded sample of ``matching.num_samples`` keypoints and
+     their learned student features (model/backbone.py; the network's last level runs
+     only where the sample reads it) or FPFH (fpfh.py)
   3. match sampled features one-way / mutual / top-k    (matching.py)
   4. SC2-PCR on the correspondences                      (sc2pcr/), or Open3D RANSAC
   5. optional checks by above-ground overlap (overlap.py): when the learned result
@@ -41,7 +42,7 @@ class ScanFeatures:
 
     points: np.ndarray  # (N, 3) float32, preprocessed
     keypoints: np.ndarray  # (M, 3) float32, one per voxel
-    feats: object  # (M, D) torch.Tensor (learned) or np.ndarray (FPFH)
+    feats: object  # (S, D) of keypoints[sample]: torch.Tensor (learned) or np.ndarray (FPFH)
     sample: np.ndarray  # (S,) indices into keypoints used for matching
     kind: str  # "learned" or "fpfh"
     model_id: str = ""
@@ -173,14 +174,19 @@ class Registrator:
         with self._lock:
             model, model_id, method = self.model, self.model_id, self.method
         if method in LEARNED_METHODS and not classical:
-            from integer_ros.model.backbone import extract_features
+            from integer_ros.model.backbone import extract_sampled
 
-            kp, feats = extract_features(model, pts, c.data.voxel_size, self.device)
+            kp, sample, feats = extract_sampled(model, pts, c.data.voxel_size, self._sample,
+                                                self.device)
             kind = "learned"
         else:
             from integer_ros.registration.fpfh import compute_fpfh
 
             kp, feats = compute_fpfh(pts, c.fpfh)
+            # RANSAC matches every keypoint; SC2-PCR the sample
+            sample = (np.arange(len(kp)) if c.registration.method == "fpfh-ransac"
+                      else self._sample(len(kp)))
+            feats = feats[sample]
             kind, model_id = "fpfh", ""
         timings["features"] = _ms(t0)
         if constraint is None:
@@ -189,11 +195,16 @@ class Registrator:
 
             constraint = constraint_ratio(kp, radius=3.0 * c.data.voxel_size)
             timings["degeneracy"] = _ms(t0)
-        rng = np.random.default_rng(c.registration.seed)
-        n = len(kp)
-        sample = (np.arange(n) if n <= c.matching.num_samples
-                  else np.sort(rng.choice(n, c.matching.num_samples, replace=False)))
         return ScanFeatures(pts, kp, feats, sample, kind, model_id, timings, constraint)
+
+    def _sample(self, n: int) -> np.ndarray:
+        """The keypoints of a scan of ``n`` that are matched: a seeded subset of
+        ``matching.num_samples``, ascending (all of them when fewer)."""
+        num = self.cfg.matching.num_samples
+        if n <= num:
+            return np.arange(n)
+        return np.sort(np.random.default_rng(self.cfg.registration.seed).choice(
+            n, num, replace=False))
 
     def is_current(self, scan: ScanFeatures) -> bool:
         """False when the scan was described with other weights than the loaded ones."""
@@ -328,8 +339,8 @@ class Registrator:
         from integer_ros.registration.matching import match_features
 
         m = self.cfg.matching
-        fs = _as_tensor(source.feats, self.device)[torch.as_tensor(source.sample)]
-        ft = _as_tensor(target.feats, self.device)[torch.as_tensor(target.sample)]
+        fs = _as_tensor(source.feats, self.device)
+        ft = _as_tensor(target.feats, self.device)
         si, ti, _score = match_features(fs, ft, mode=m.mode, topk=m.topk)
         si = source.sample[si.cpu().numpy()]
         ti = target.sample[ti.cpu().numpy()]
@@ -340,12 +351,13 @@ class Registrator:
         from integer_ros.registration.fpfh import fpfh_ransac
 
         t0 = time.perf_counter()
-        T, inliers, _fitness = fpfh_ransac(source.keypoints, source.feats, target.keypoints,
-                                           target.feats, self.cfg.ransac,
+        T, inliers, _fitness = fpfh_ransac(source.keypoints[source.sample], source.feats,
+                                           target.keypoints[target.sample], target.feats,
+                                           self.cfg.ransac,
                                            seed=self.cfg.registration.seed)
         timings["ransac"] = _ms(t0)
         T = self._maybe_icp(source, target, np.asarray(T, dtype=np.float64), timings)
-        return self._result(source, T, int(inliers), len(source.keypoints), timings,
+        return self._result(source, T, int(inliers), len(source.sample), timings,
                             method="fpfh-ransac", target=target)
 
     def _maybe_icp(self, source, target, T, timings):

@@ -189,6 +189,43 @@ def test_table_conv_equals_gather_matmul(kind, c_in):
     assert torch.equal(g_feats, g_ref[0]) and torch.equal(g_weight, g_ref[1])
 
 
+@pytest.mark.parametrize("kernel_size", [3, 5])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_stride1_conv_from_keys_equals_the_table_conv(kernel_size, threads):
+    """The first conv straight from a level's keys: the table conv's values (same taps,
+    same order per row) at any thread count, and no neighbour table is built."""
+    x0 = levels([lidar_like(5)], "numba")[0]
+    feats = torch.randn(len(x0), 2, generator=torch.Generator().manual_seed(3))
+    x = SparseTensor(feats, x0.coords, x0.level, x0.cache)
+    weight = torch.randn(kernel_size**3, 2, 5, generator=torch.Generator().manual_seed(4))
+    saved = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        got = maps.stride1_conv(x, weight)
+    finally:
+        torch.set_num_threads(saved)
+    assert (0, kernel_size, "s1") not in x.cache.keys()
+    want = torch.from_numpy(kernels.table_conv(feats.numpy(), weight.numpy(),
+                                               maps.neighbour_table(x, kernel_size).numpy()))
+    assert torch.equal(got, want)
+    with pytest.raises(ValueError, match="do not fit"):
+        kernels.stride1_conv(np.arange(4, dtype=np.int64), 10, 3, 1,
+                             np.ones((4, 1), np.float32), np.ones((125, 1, 2), np.float32))
+
+
+def test_first_conv_in_inference_builds_no_table():
+    """Without autograd the k5 conv runs from the keys; with it, on the table (training)."""
+    conv = SparseConv3d(1, 4, 5)
+    x = levels([lidar_like(6)], "numba")[0]
+    x = x.replace(torch.ones(len(x), 1))
+    with torch.no_grad():
+        fast = conv(x).feats
+    assert (0, 5, "s1") not in x.cache.keys()
+    slow = conv(x).feats
+    assert (0, 5, "s1") in x.cache.keys()
+    torch.testing.assert_close(fast, slow.detach(), rtol=1e-5, atol=1e-5)
+
+
 def test_table_conv_refuses_shapes_that_do_not_fit():
     with pytest.raises(ValueError, match="do not fit"):
         kernels.table_conv(np.ones((3, 2), np.float32), np.ones((4, 1, 5), np.float32),
@@ -237,6 +274,7 @@ def test_warm_up_runs_every_kernel():
     bits.warm_up()
     consensus_kernel.warm_up()
     assert kernels._cube_pairs.signatures and kernels._csr.signatures
-    assert kernels._table_conv.signatures
+    assert kernels._table_conv.signatures and kernels._stride1_conv.signatures
+    assert kernels._restrict.signatures and kernels._grow.signatures
     assert bits._second_order_top.signatures and bits._pack_columns.signatures
     assert consensus_kernel._consensus.signatures

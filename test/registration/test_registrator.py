@@ -67,8 +67,16 @@ def test_learned_path_runs_and_reload_keeps_weights_on_a_corrupt_file(
                                 "registration.method=learned"))
     assert reg.method == "learned" and reg.model_id
     scan = reg.describe(src)
-    assert scan.kind == "learned" and scan.feats.shape[1] == 32
+    assert scan.kind == "learned" and scan.feats.shape == (len(scan.sample), 32)
+    assert len(scan.keypoints) > len(scan.sample) == 1500
     assert torch.allclose(scan.feats.norm(dim=1), torch.ones(len(scan.feats)), atol=1e-4)
+    # only the sample's features are computed: those of the full forward at the sample
+    from integer_ros.model.backbone import extract_features
+
+    kp, every = extract_features(reg.model, scan.points, reg.cfg.data.voxel_size)
+    assert np.array_equal(kp, scan.keypoints)
+    torch.testing.assert_close(scan.feats, every[torch.as_tensor(scan.sample)],
+                               rtol=1e-5, atol=1e-6)
     result = reg.register_features(scan, reg.describe(tgt))
     assert result.method == "learned+sc2pcr" and result.T_target_source.shape == (4, 4)
     old_id = reg.model_id

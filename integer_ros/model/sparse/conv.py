@@ -41,6 +41,7 @@ from integer_ros.model.sparse.maps import (
     downsample_map,
     downsample_pairs,
     neighbour_table,
+    stride1_conv,
     stride1_pairs,
     upsample_map,
     upsample_pairs,
@@ -62,7 +63,8 @@ from integer_ros.model.sparse.tensor import (
 __all__ = ["ALGORITHMS", "CoordIndex", "KernelCache", "Pairs", "SparseBatchNorm", "SparseConv3d",
            "SparseConvTranspose3d", "SparseTensor", "VoxelBatch", "cat_features", "coord_index",
            "downsample_coords", "downsample_map", "downsample_pairs", "from_points", "gather_matmul",
-           "kernel_offsets", "neighbour_table", "pair_matmul", "relu", "stride1_pairs", "table_conv",
+           "kernel_offsets", "neighbour_table", "pair_matmul", "relu", "stride1_conv", "stride1_pairs",
+           "stride1_table_conv", "table_conv",
            "upsample_map", "upsample_pairs", "voxelize_fast"]
 
 # Narrower inputs always take the table path (see SparseConv3d.forward).
@@ -204,13 +206,36 @@ def table_conv(feats: torch.Tensor, weight: torch.Tensor, table: torch.Tensor,
     125 taps) takes ~8 ms on a 20k-voxel scan instead of ~28 at 2 threads. Training and
     other devices take :func:`gather_matmul` (same values to float32 rounding).
     """
-    if (cache.maps == "numba" and feats.device.type == "cpu" and feats.dtype == torch.float32
-            and not (torch.is_grad_enabled() and (feats.requires_grad or weight.requires_grad))):
+    if _compiled_inference(feats, weight, cache):
         from integer_ros.model.sparse import kernels
 
         return torch.from_numpy(kernels.table_conv(feats.numpy(), weight.detach().numpy(),
                                                    table.numpy()))
     return gather_matmul(feats, weight, table)
+
+
+def _compiled_inference(feats: torch.Tensor, weight: torch.Tensor, cache: KernelCache) -> bool:
+    """CPU float32 features, compiled maps and nothing that needs a gradient."""
+    return (cache.maps == "numba" and feats.device.type == "cpu" and feats.dtype == torch.float32
+            and not (torch.is_grad_enabled() and (feats.requires_grad or weight.requires_grad)))
+
+
+def stride1_table_conv(x: SparseTensor, weight: torch.Tensor) -> torch.Tensor:
+    """A stride-1 conv of ``x`` on the table path: ``(M, C_out)``.
+
+    Where :func:`table_conv` would run compiled, the conv is computed straight from the
+    level's keys (:func:`~integer_ros.model.sparse.maps.stride1_conv`) and the
+    ``(M, k**3)`` neighbour table is never built: the first conv of a 20k-voxel scan
+    (k5) saves the table's ~6 ms and ~20 MB. Otherwise :func:`table_conv` over
+    :func:`~integer_ros.model.sparse.maps.neighbour_table`; the same values to float32
+    rounding either way.
+    """
+    if _compiled_inference(x.feats, weight, x.cache):
+        fused = stride1_conv(x, weight)
+        if fused is not None:
+            return fused
+    k = round(weight.shape[0] ** (1 / 3))
+    return table_conv(x.feats, weight, neighbour_table(x, k), x.cache)
 
 
 def _init_weight(weight: torch.Tensor) -> None:
@@ -257,7 +282,7 @@ class SparseConv3d(nn.Module):
             out = x.replace(pair_matmul(x.feats, self.weight, stride1_pairs(x, k), len(x),
                                         identity_tap=k**3 // 2))
         else:
-            out = x.replace(table_conv(x.feats, self.weight, neighbour_table(x, k), x.cache))
+            out = x.replace(stride1_table_conv(x, self.weight))
         if self.bias is None:
             return out
         # the conv output is fresh: without autograd the bias goes in place

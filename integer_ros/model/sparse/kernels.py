@@ -358,6 +358,131 @@ def table_conv(feats: np.ndarray, weight: np.ndarray, table: np.ndarray) -> np.n
     return out
 
 
+@_pjit
+def _stride1_conv(keys: np.ndarray, s1: int, s2: int, radius: int, feats: np.ndarray,
+                  weight: np.ndarray, out: np.ndarray, chunks: int) -> None:
+    """``out[o] = sum`` over the occupied offsets ``d`` of row ``o``: ``feats[o + d] @ weight[d]``.
+
+    The rows are cut into ``chunks`` runs; each run starts its ``(dx, dy)`` column
+    pointers by a binary search and then walks them as in :func:`_stride1_table`.
+    """
+    k = 2 * radius + 1
+    ncol = k * k
+    m = keys.shape[0]
+    c_in = feats.shape[1]
+    c_out = weight.shape[2]
+    delta = np.empty(ncol, np.int64)
+    for c in range(ncol):
+        delta[c] = (c // k - radius) * s1 + (c % k - radius) * s2 - radius
+    step = (m + chunks - 1) // chunks
+    for ch in _prange(chunks):
+        lo = ch * step
+        hi = min(m, lo + step)
+        if lo >= hi:
+            continue
+        ptr = np.empty(ncol, np.int64)
+        for c in range(ncol):
+            ptr[c] = np.searchsorted(keys, keys[lo] + delta[c])
+        acc = np.empty(c_out, np.float32)
+        for row in range(lo, hi):
+            acc[:] = 0.0
+            for c in range(ncol):
+                start = keys[row] + delta[c]
+                j = ptr[c]
+                while j < m and keys[j] < start:
+                    j += 1
+                ptr[c] = j
+                while j < m and keys[j] < start + k:
+                    t = c * k + (keys[j] - start)
+                    for ci in range(c_in):
+                        x = feats[j, ci]
+                        for co in range(c_out):
+                            acc[co] += x * weight[t, ci, co]
+                    j += 1
+            for co in range(c_out):
+                out[row, co] = acc[co]
+
+
+def stride1_conv(keys: np.ndarray, s1: int, s2: int, radius: int, feats: np.ndarray,
+                 weight: np.ndarray) -> np.ndarray:
+    """A stride-1 sparse conv of a level straight from its keys: no table, no pairs.
+
+    ``(M, C_in)`` features and ``((2r+1)**3, C_in, C_out)`` weights -> ``(M, C_out)``
+    float32, the value of :func:`table_conv` over :func:`stride1_table` (taps summed in
+    table order). The backbone's first conv (one input channel, 125 taps) reads each
+    voxel's neighbours once and writes neither the ``(M, 125)`` table nor the gathered
+    matrix. Runs on the caller's torch thread count.
+    """
+    from integer_ros.compiled import threads
+
+    k = 2 * radius + 1
+    feats = np.ascontiguousarray(feats, dtype=np.float32)
+    weight = np.ascontiguousarray(weight, dtype=np.float32)
+    if weight.shape[0] != k**3 or feats.shape[1] != weight.shape[1] or len(feats) != len(keys):
+        raise ValueError(f"stride1_conv: keys {keys.shape}, feats {feats.shape} and weight "
+                         f"{weight.shape} do not fit a k{k} conv")
+    out = np.empty((len(keys), weight.shape[2]), np.float32)
+    with threads() as num:
+        _stride1_conv(keys, s1, s2, radius, feats, weight, out, max(1, 8 * num))
+    return out
+
+
+# --------------------------------------------------------------------------- subsets
+
+@_jit
+def _grow(ins: np.ndarray, outs: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """``keep`` or-ed with every input row that a kept output row reads."""
+    grown = keep.copy()
+    for p in range(outs.shape[0]):
+        if keep[outs[p]]:
+            grown[ins[p]] = True
+    return grown
+
+
+def grow(ins: np.ndarray, outs: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Rows of ``keep`` (a bool mask) and the inputs they read through pairs ``ins -> outs``."""
+    return _grow(ins, outs, keep)
+
+
+@_jit
+def _restrict(counts: np.ndarray, ins: np.ndarray, outs: np.ndarray, pos_out: np.ndarray,
+              pos_in: np.ndarray, renumber_in: bool
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    kept = np.zeros(counts.shape[0], np.int64)
+    new_in = np.empty(ins.shape[0], np.int64)
+    new_out = np.empty(outs.shape[0], np.int64)
+    p, q = 0, 0
+    ok = True
+    for e in range(counts.shape[0]):
+        for _ in range(counts[e]):
+            o = pos_out[outs[p]]
+            if o >= 0:
+                i = pos_in[ins[p]] if renumber_in else ins[p]
+                if i < 0:
+                    ok = False
+                new_in[q], new_out[q] = i, o
+                kept[e] += 1
+                q += 1
+            p += 1
+    return kept, new_in[:q], new_out[:q], ok
+
+
+def restrict(counts: np.ndarray, ins: np.ndarray, outs: np.ndarray, pos_out: np.ndarray,
+             pos_in: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grouped pairs kept where ``pos_out[out] >= 0``, outputs renumbered to ``pos_out``
+    and inputs to ``pos_in`` (unless None); the order is kept.
+
+    Raises:
+        ValueError: a kept pair reads an input with ``pos_in < 0``.
+    """
+    renumber = pos_in is not None
+    kept, new_in, new_out, ok = _restrict(counts, ins, outs, pos_out,
+                                          pos_in if renumber else pos_out, renumber)
+    if not ok:
+        raise ValueError("restricted conv: a kept output reads an input outside in_rows")
+    return kept, new_in, new_out
+
+
 # --------------------------------------------------------------------------- sums
 
 @_jit
@@ -423,3 +548,7 @@ def warm_up() -> None:
     csr_structure(outs, counts, 3)
     table_conv(np.ones((2, 1), np.float32), np.ones((2, 1, 2), np.float32),
                np.array([[0, 2], [1, 0]], np.int64))
+    restrict(dc, di, do, np.arange(2), np.arange(3))
+    grow(di, do, np.ones(3, np.bool_))
+    stride1_conv(np.sort(keys), int(strides[1]), int(strides[2]), 2, np.ones((3, 1), np.float32),
+                 np.ones((125, 1, 2), np.float32))

@@ -56,12 +56,24 @@ class Pairs(list):
     taps in list order.
     """
 
-    __slots__ = ("_sums", "compiled")
+    __slots__ = ("_sums", "_flat", "compiled")
 
     def __init__(self, entries=(), compiled: bool = False) -> None:
         super().__init__(entries)
         self._sums: dict[tuple, torch.Tensor] = {}
+        self._flat: tuple | None = None
         self.compiled = compiled  # the CSR is built by the compiled kernel
+
+    def flat(self) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray]:
+        """``(taps, counts, ins, outs)``: the entries' rows concatenated (CPU numpy int64),
+        built once; entry ``e`` holds ``counts[e]`` consecutive pairs of tap ``taps[e]``."""
+        if self._flat is None:
+            taps = [t for t, _, _ in self]
+            counts = np.array([len(o) for _, _, o in self], np.int64)
+            ins = torch.cat([i for _, i, _ in self]) if self else torch.zeros(0, dtype=torch.int64)
+            outs = torch.cat([o for _, _, o in self]) if self else torch.zeros(0, dtype=torch.int64)
+            self._flat = (taps, counts, ins.cpu().numpy(), outs.cpu().numpy())
+        return self._flat
 
     def num_pairs(self) -> int:
         """Pairs over all taps: the rows of the stacked per-pair products."""
@@ -248,6 +260,19 @@ def neighbour_table(x: SparseTensor, kernel_size: int) -> torch.Tensor:
         return table.view(m, k)
 
     return x.cache.get((x.level, kernel_size, "s1"), build)  # type: ignore[return-value]
+
+
+def stride1_conv(x: SparseTensor, weight: torch.Tensor) -> torch.Tensor | None:
+    """A stride-1 conv of ``x`` in compiled code from its level's keys (no table kept),
+    or None where the compiled builders do not run (see :func:`kernels.stride1_conv`)."""
+    level = _compiled_level(x)
+    if level is None:
+        return None
+    k = round(weight.shape[0] ** (1 / 3))
+    _check_kernel(k)
+    return torch.from_numpy(kernels.stride1_conv(
+        level.keys, int(level.strides[1]), int(level.strides[2]), k // 2, x.feats.numpy(),
+        weight.detach().numpy()))
 
 
 def _down_hits(x: SparseTensor, kernel_size: int) -> tuple[torch.Tensor, Hits]:
