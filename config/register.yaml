@@ -11,7 +11,7 @@
       max_points: 400000
       deskew: false             # constant-velocity motion compensation (per-point times)
     model:
-      checkpoint: default       # the architecture (widths) comes from the checkpoint
+      checkpoint: tiny          # the node's network (integer_ros/config.py); widths come from the checkpoint
       device: cpu
       num_threads: 1            # 2 is faster where a core is left for callbacks (integer_ros/config.py)
     matching:

@@ -455,6 +455,11 @@ class RegisterNodeSection:
 class RegisterNodeConfig(RegistratorConfig):
     """Everything the register node reads: the registration config plus ``node.*``."""
 
+    # The tiny student (a quarter of the shipped network's parameters, distilled from it):
+    # on real KITTI pairs at 1 thread it describes and registers a pair in ~64 % of the
+    # shipped network's time, at RR 100 % on consecutive validation scans (RTE 6.6 cm
+    # against 6.3) and mRR 68.3 against 67.5 on pairs 5-50 m apart (docs/RESULTS.md,
+    # "The register node at 10 Hz").
     # One torch thread.  The loop runs in the main thread (ros/spin.py); live on the
     # sample bag, 29 scans, idle, median / p95 latency (player publish -> pose received)
     # was 338 / 443 ms at 2 threads and 529 / 736 ms at 1.  But on 2 cores two torch
@@ -462,7 +467,8 @@ class RegisterNodeConfig(RegistratorConfig):
     # the DDS-to-callback overhead reached a median of 131 ms (p95 up to 507) at 2 against
     # ~5 (p95 100-163) at 1, and CI failed on it once.  Set 2 where the node has a
     # core to spare for its callbacks, or more cores.
-    model: WeightsConfig = field(default_factory=lambda: WeightsConfig(num_threads=1))
+    model: WeightsConfig = field(default_factory=lambda: WeightsConfig(checkpoint="tiny",
+                                                                       num_threads=1))
     # 2000 samples, not the CLI's 5000 (the paper's protocol for pairs 5-50 m apart):
     # scans 0-4 m apart register as reliably (306 pairs of the validation drives 06 + 07:
     # RR 100 % either way, RRE 0.17 deg both, RTE 5.8 cm against 5.5), and matching plus

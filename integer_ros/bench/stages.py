@@ -11,6 +11,8 @@ Stages, on KITTI-size scans (real when present, see :func:`~.common.load_scans`)
                those differences
   backbone     the ResUNet's features of the ``matching.num_samples`` sampled voxels with the
                maps cached (ResUNet.features_at, as the registrator runs it), per scan
+  all voxels   the same network's full forward (features of every voxel), maps cached, per
+               scan: what the backbone row costs without the restricted last level
   matching     one-way NN between the two scans' sampled features, per pair
   sc2pcr       SC2-PCR on those correspondences, per pair
   total        Registrator.register(source, target), raw scans in, per pair
@@ -44,8 +46,8 @@ from integer_ros.bench.common import (
 )
 from integer_ros.bench.options import BenchOptions
 
-STAGES = ("decode", "preprocess", "voxelise", "kernel maps", "backbone", "matching",
-          "sc2pcr", "total")
+STAGES = ("decode", "preprocess", "voxelise", "kernel maps", "backbone", "all voxels",
+          "matching", "sc2pcr", "total")
 PER = {"matching": "pair", "sc2pcr": "pair", "total": "pair"}
 
 
@@ -92,6 +94,10 @@ def _scan_stages(model, points, reg, device, sync) -> tuple[dict, object, np.nda
         feats = model.features_at(batch.tensor, rows)  # (S, D), maps cached
         sync()
         out["backbone"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        model(batch.tensor)
+        sync()
+        out["all voxels"] = time.perf_counter() - t0
     out["kernel maps"] = max(cold - out["backbone"], 0.0)
     return out, feats, batch.keypoints[0][sample]
 

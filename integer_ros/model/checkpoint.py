@@ -31,7 +31,8 @@ _WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 # names ``model.checkpoint`` takes for the bundled files (docs/TRAINING.md has their recipes)
 BUNDLED = {"default": "student_kitti.pt",  # the KITTI recipe's student
            "narrow": "student_kitti_narrow.pt",  # distilled from it, half the parameters
-           "turned": "student_kitti_turned.pt"}  # narrow, taught one description per heading
+           "turned": "student_kitti_turned.pt",  # narrow, taught one description per heading
+           "tiny": "student_kitti_tiny.pt"}  # distilled too, a quarter of the parameters
 
 
 def default_checkpoint_path() -> Path:
