@@ -47,6 +47,7 @@ class WeightsConfig:
     """
 
     # "default": the bundled weights; "narrow": the bundled distilled student (faster);
+    # "tiny": a student distilled to a quarter of the parameters (the register node's);
     # "turned": the narrow student that describes a scan alike at any heading (sensors that
     # turn: hand-held, small robots; it loses far car pairs, docs/RESULTS.md);
     # "" or "none": no weights (learned -> FPFH fallback); otherwise a path to a checkpoint
@@ -461,11 +462,11 @@ class RegisterNodeConfig(RegistratorConfig):
     # against 6.3) and mRR 68.3 against 67.5 on pairs 5-50 m apart (docs/RESULTS.md,
     # "The register node at 10 Hz").
     # One torch thread.  The loop runs in the main thread (ros/spin.py); live on the
-    # sample bag, 29 scans, idle, median / p95 latency (player publish -> pose received)
-    # was 338 / 443 ms at 2 threads and 529 / 736 ms at 1.  But on 2 cores two torch
-    # threads starve the executor's callback threads: in the live-eval test (FPFH path)
-    # the DDS-to-callback overhead reached a median of 131 ms (p95 up to 507) at 2 against
-    # ~5 (p95 100-163) at 1, and CI failed on it once.  Set 2 where the node has a
+    # sample bag, 29 scans, the tiny student's median latency (player publish -> pose
+    # received) is 5-20 % lower at 2 threads than at 1 on a 2-core host (same table).  But
+    # on 2 cores two torch threads starve the executor's callback threads: in the
+    # live-eval test (FPFH path) the DDS-to-callback overhead reaches a median of 131 ms
+    # (p95 up to 507) at 2 against ~5 (p95 100-163) at 1.  Set 2 where the node has a
     # core to spare for its callbacks, or more cores.
     model: WeightsConfig = field(default_factory=lambda: WeightsConfig(checkpoint="tiny",
                                                                        num_threads=1))

@@ -94,6 +94,7 @@ def _scan_stages(model, points, reg, device, sync) -> tuple[dict, object, np.nda
         feats = model.features_at(batch.tensor, rows)  # (S, D), maps cached
         sync()
         out["backbone"] = time.perf_counter() - t0
+        model(batch.tensor)  # builds what only the full forward uses (its CSR sums)
         t0 = time.perf_counter()
         model(batch.tensor)
         sync()

@@ -114,13 +114,15 @@ class ResUNet(nn.Module):
     def features_at(self, x: SparseTensor, rows: torch.Tensor) -> torch.Tensor:
         """``forward(x).feats[rows]``: the descriptors of some voxels, ``(len(rows), D)``.
 
-        ``rows`` are ascending indices into ``x``'s voxels.  Without autograd on the
-        pairs path (CPU) the last level runs only where the output reads it
-        (:mod:`~integer_ros.model.sparse.subset`): on a 20k-voxel scan with 2000 rows it
-        costs about half.  Otherwise the full forward, indexed.  The same values to
-        float32 rounding either way.
+        ``rows`` are ascending indices into ``x``'s voxels.  In eval mode, without
+        autograd, on the pairs path (CPU) the last level runs only where the output reads
+        it (:mod:`~integer_ros.model.sparse.subset`): on a 20k-voxel scan with 2000 rows
+        that level costs about half.  Otherwise (training, where batch norm needs every
+        voxel, or the table path) the full forward, indexed.  The same values to float32
+        rounding either way.
         """
-        if torch.is_grad_enabled() or not x.cache.use_pairs(x.feats.device) or len(x) == 0:
+        if (self.training or torch.is_grad_enabled() or not x.cache.use_pairs(x.feats.device)
+                or len(x) == 0):
             return self.forward(x).feats.index_select(0, rows)
         s1, coarse = self._to_level1(x)
         return F.normalize(self._head_at(coarse, s1, rows), dim=1)

@@ -56,14 +56,30 @@ def test_features_at_rows_equal_the_full_forward(maps, threads):
         torch.set_num_threads(saved)
 
 
-def test_features_at_with_autograd_is_the_full_forward_indexed():
+def test_features_at_in_training_is_the_full_forward_indexed():
+    """With autograd, or in train mode (batch norm over every voxel), the full forward."""
     net = model().train()
     x = from_points([cloud(3)], VOXEL).tensor
     rows = torch.arange(0, len(x), 7)
     got = net.features_at(x, rows)
     assert got.requires_grad
+    torch.testing.assert_close(got, net(x).feats[rows])
     got.sum().backward()
     assert net.enc1.conv.weight.grad is not None
+    with torch.no_grad():  # train mode without autograd: still every voxel's statistics
+        torch.testing.assert_close(net.features_at(x, rows), net(x).feats[rows])
+
+
+def test_features_at_on_a_batch_of_two_clouds():
+    """Rows index the batch's voxels; the restricted pairs never cross clouds."""
+    net = model()
+    batch = from_points([cloud(7), cloud(8, n=3000)], VOXEL)
+    x = batch.tensor
+    rows = torch.as_tensor(np.sort(np.random.default_rng(9).choice(len(x), 400, replace=False)))
+    with torch.no_grad():
+        torch.testing.assert_close(net.features_at(x, rows), net(x).feats[rows],
+                                   rtol=1e-5, atol=1e-6)
+    assert int(rows.min()) < int(batch.offsets[1]) <= int(rows.max())  # rows in both clouds
 
 
 def test_restricted_pairs_compiled_and_pytorch_agree(monkeypatch):

@@ -9,7 +9,8 @@ with 2000 samples ``R1`` holds ~52 % of the voxels and ``R2`` ~75 %.
 
 Rows are int64 tensors of indices into a level's voxels, ascending.  The restricted pairs
 keep the full pairs' order (per tap, output rows ascending), so each output row sums its
-taps in the same order as the full conv.  The pairs are filtered in compiled code
+taps in the order of the full conv's stacked sum (2+ threads; at 1 thread that conv adds
+its centre tap first: the same values to float32 rounding).  The pairs are filtered in compiled code
 (:func:`~integer_ros.model.sparse.kernels.restrict`); pairs on another device than the
 CPU are filtered by PyTorch.
 """
@@ -62,7 +63,7 @@ def restrict(pairs: Pairs, out_rows: torch.Tensor, m_out: int,
             that a kept output reads must be in it. None: the input is the full one.
         centre_tap: the tap of a stride-1 conv where each row reads itself (left out of
             ``pairs``, a plain matmul of the full conv): added as the last entry, since
-            ``out_rows`` read their own rows of ``in_rows``; the full conv adds it last too.
+            ``out_rows`` read their own rows of ``in_rows``.
 
     Returns:
         the restricted pairs (their CSR is built on first use, as the full ones').
