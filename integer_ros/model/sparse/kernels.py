@@ -158,6 +158,16 @@ def _level_keys(coords: np.ndarray, lo: np.ndarray, strides: np.ndarray
 
 
 @_jit
+def _column_deltas(s1: int, s2: int, radius: int) -> np.ndarray:
+    """Key offset of the first z cell of each ``(dx, dy)`` column of a ``(2r+1)^3`` cube."""
+    k = 2 * radius + 1
+    delta = np.empty(k * k, np.int64)
+    for c in range(k * k):
+        delta[c] = (c // k - radius) * s1 + (c % k - radius) * s2 - radius
+    return delta
+
+
+@_jit
 def _cube_pairs(queries: np.ndarray, keys: np.ndarray, s1: int, s2: int, radius: int,
                 ncol: int, last_width: int, num_taps: int
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -181,9 +191,10 @@ def _cube_pairs(queries: np.ndarray, keys: np.ndarray, s1: int, s2: int, radius:
     col_out = np.empty(m * k, np.int64)
     col_dz = np.empty(m * k, np.int64)
     slot = np.empty(k, np.int64)
+    deltas = _column_deltas(s1, s2, radius)
     total = 0
     for c in range(ncol):
-        delta = (c // k - radius) * s1 + (c % k - radius) * s2 - radius
+        delta = deltas[c]
         width = last_width if c == ncol - 1 else k
         j, h = 0, 0
         for row in range(m):
@@ -222,9 +233,7 @@ def _stride1_table(keys: np.ndarray, s1: int, s2: int, radius: int) -> np.ndarra
     m = keys.shape[0]
     ncol = k * k
     table = np.empty((m, width), np.int64)
-    delta = np.empty(ncol, np.int64)
-    for c in range(ncol):
-        delta[c] = (c // k - radius) * s1 + (c % k - radius) * s2 - radius
+    delta = _column_deltas(s1, s2, radius)
     ptr = np.zeros(ncol, np.int64)
     for row in range(m):
         out = table[row]
@@ -371,9 +380,7 @@ def _stride1_conv(keys: np.ndarray, s1: int, s2: int, radius: int, feats: np.nda
     m = keys.shape[0]
     c_in = feats.shape[1]
     c_out = weight.shape[2]
-    delta = np.empty(ncol, np.int64)
-    for c in range(ncol):
-        delta[c] = (c // k - radius) * s1 + (c % k - radius) * s2 - radius
+    delta = _column_deltas(s1, s2, radius)
     step = (m + chunks - 1) // chunks
     for ch in _prange(chunks):
         lo = ch * step

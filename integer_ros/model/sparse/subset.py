@@ -30,6 +30,11 @@ def positions(rows: torch.Tensor, m: int) -> torch.Tensor:
     return pos
 
 
+def _check_read(ins: torch.Tensor) -> None:
+    if bool((ins < 0).any()):
+        raise ValueError("restricted conv: a kept output reads an input outside in_rows")
+
+
 def _compiled(pairs: Pairs, rows: torch.Tensor) -> bool:
     return kernels.VERSION is not None and rows.device.type == "cpu" and all(
         o.device.type == "cpu" for _, _, o in pairs)
@@ -86,14 +91,12 @@ def restrict(pairs: Pairs, out_rows: torch.Tensor, m_out: int,
             where = pos_out[o]
             sel = where >= 0
             ins_t = i[sel] if pos_in is None else pos_in[i[sel]]
-            if bool((ins_t < 0).any()):
-                raise ValueError("restricted conv: a kept output reads an input outside in_rows")
+            _check_read(ins_t)
             if len(ins_t):
                 entries.append((tap, ins_t, where[sel]))
     if centre_tap is not None and len(out_rows):
         ins_c = out_rows if pos_in is None else pos_in[out_rows]
-        if bool((ins_c < 0).any()):
-            raise ValueError("restricted conv: a kept output reads an input outside in_rows")
+        _check_read(ins_c)
         entries.append((centre_tap, ins_c, torch.arange(len(out_rows), device=out_rows.device)))
     return Pairs(entries, compiled=pairs.compiled and _compiled(pairs, out_rows))
 
