@@ -37,9 +37,15 @@ def threads(num: int | None = None):
     if num is None:
         yield numba.get_num_threads()
         return
+    torch = sys.modules.get("torch")
+    torch_threads = torch.get_num_threads() if torch is not None else None
     saved = numba.get_num_threads()
     numba.set_num_threads(max(1, min(num, numba.config.NUMBA_NUM_THREADS)))
     try:
         yield numba.get_num_threads()
     finally:
         numba.set_num_threads(saved)
+        if torch_threads is not None and torch.get_num_threads() != torch_threads:
+            # numba's OpenMP pool shares torch's libgomp: starting it sets the OpenMP
+            # thread count that torch reads to all cores
+            torch.set_num_threads(torch_threads)

@@ -278,3 +278,24 @@ def test_warm_up_runs_every_kernel():
     assert kernels._restrict.signatures and kernels._grow.signatures
     assert bits._second_order_top.signatures and bits._pack_columns.signatures
     assert consensus_kernel._consensus.signatures
+
+
+def test_compiled_loops_leave_torch_on_its_thread_count():
+    """numba's OpenMP pool shares torch's libgomp; starting it (the first parallel kernel
+    of a process) must not move torch's thread count, that model.num_threads set."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, torch\n"
+        "torch.set_num_threads(1)\n"
+        "from integer_ros.model.sparse import kernels\n"
+        "f = np.ones((4, 3), np.float32); w = np.ones((2, 3, 5), np.float32)\n"
+        "t = np.array([[0, 1], [2, 4], [3, 4], [4, 4]], np.int64)\n"
+        "out = kernels.table_conv(f, w, t)\n"
+        "assert out.shape == (4, 5), out.shape\n"
+        "print(torch.get_num_threads())\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split()[-1] == "1"
