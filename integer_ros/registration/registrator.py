@@ -16,7 +16,8 @@ Steps for one pair (each a small core module):
      larger overlap is kept and ``path`` says which one won
   7. optional point-to-plane ICP (off: the paper's protocol has none)
   8. converged = enough inliers on a scene that constrains every direction
-     (degeneracy.py); a failure is a result, never an exception.
+     (degeneracy.py, measured on a scan's first registration, not while describing it);
+     a failure is a result, never an exception.
 
 Scan descriptions (:class:`ScanFeatures`) are reusable: the node describes each scan once
 and uses it as the source of one pair and the target of the next.
@@ -47,10 +48,25 @@ class ScanFeatures:
     kind: str  # "learned" or "fpfh"
     model_id: str = ""
     timings_ms: dict[str, float] = field(default_factory=dict)
-    constraint_ratio: float = 1.0  # see degeneracy.py; 0: the scene cannot fix a pose
+    # constraint_ratio's value; None: measured when first read (with the node's
+    # pipeline that is the registering thread, which has time to spare)
+    constraint: float | None = None
     # method auto: the FPFH description of the same scan, made when a pair needs it and
     # kept, so a scan that is the target of one pair and the source of the next pays once
     fallback: "ScanFeatures | None" = field(default=None, repr=False)
+    constraint_radius: float = 0.9  # m, the degeneracy check's normals (3 voxels)
+
+    @property
+    def constraint_ratio(self) -> float:
+        """degeneracy.py's ratio of the keypoints' normals; 0: the scene cannot fix a pose.
+        Measured once, on first read (its time is ``timings_ms["degeneracy"]``)."""
+        if self.constraint is None:
+            from integer_ros.registration.degeneracy import constraint_ratio
+
+            t0 = time.perf_counter()
+            self.constraint = constraint_ratio(self.keypoints, radius=self.constraint_radius)
+            self.timings_ms["degeneracy"] = _ms(t0)
+        return self.constraint
 
 
 @dataclass
@@ -189,13 +205,8 @@ class Registrator:
             feats = feats[sample]
             kind, model_id = "fpfh", ""
         timings["features"] = _ms(t0)
-        if constraint is None:
-            t0 = time.perf_counter()
-            from integer_ros.registration.degeneracy import constraint_ratio
-
-            constraint = constraint_ratio(kp, radius=3.0 * c.data.voxel_size)
-            timings["degeneracy"] = _ms(t0)
-        return ScanFeatures(pts, kp, feats, sample, kind, model_id, timings, constraint)
+        return ScanFeatures(pts, kp, feats, sample, kind, model_id, timings, constraint,
+                            constraint_radius=3.0 * c.data.voxel_size)
 
     def _sample(self, n: int) -> np.ndarray:
         """The keypoints of a scan of ``n`` that are matched: a seeded subset of
@@ -378,8 +389,10 @@ class Registrator:
         ratio = inliers / n_corr if n_corr else 0.0
         # many inliers on a plane or in a corridor agree with a whole family of poses:
         # a count alone would call a wrong one converged
+        t0 = time.perf_counter()  # the first read of a scan's ratio measures it
         constrained = min(source.constraint_ratio, target.constraint_ratio
                           if target is not None else 1.0) >= r.min_constraint_ratio
+        timings["degeneracy"] = _ms(t0)
         converged = inliers >= r.min_inliers and ratio >= r.min_inlier_ratio and constrained
         return RegistrationResult(T, bool(converged), inliers, float(ratio), n_corr,
                                   method or source.kind + "+sc2pcr", source.model_id,
