@@ -7,13 +7,13 @@
     data:
       voxel_size: 0.3
       min_range: 2.0
-      max_range: 100.0
+      max_range: 40.0           # the node's crop; the CLI's pairs up to 50 m apart take 100 (integer_ros/config.py)
       max_points: 400000
       deskew: false             # constant-velocity motion compensation (per-point times)
     model:
       checkpoint: tiny          # the node's network (integer_ros/config.py); widths come from the checkpoint
       device: cpu
-      num_threads: 1            # 2 is faster where a core is left for callbacks (integer_ros/config.py)
+      num_threads: 1            # per stage: node.pipeline runs two (integer_ros/config.py)
     matching:
       num_samples: 2000         # the CLI's pairs 5-50 m apart take 5000 (integer_ros/config.py)
       mode: one_way
@@ -66,7 +66,7 @@
       qos: auto                 # reliable while every input publisher is; else best effort
       reliable_depth: 100
       queue_size: 2
-      pipeline: false    # true: describe the next scan while this one registers (2 cores)
+      pipeline: true     # describe the next scan while this one registers (2 cores); false: one core
       odom_frame: odom
       sensor_frame: ''
       base_frame: ''            # e.g. base_link; '': the odometry is of the sensor frame

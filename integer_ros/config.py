@@ -223,6 +223,14 @@ def from_dict(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
         where = f" in '{prefix}'" if prefix else ""
         raise ConfigError(f"unknown config key(s){where}: {', '.join(unknown)}; "
                           f"valid: {', '.join(sorted(names))}")
+    data = dict(data)
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        # a section given in part keeps the rest of this schema's own default for it (the
+        # register node's model is the tiny student's, not WeightsConfig's)
+        if isinstance(data.get(f.name), Mapping) and f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+            if dataclasses.is_dataclass(default):
+                data[f.name] = merge(to_dict(default), data[f.name])
     kwargs = {k: _coerce(v, hints[k], f"{prefix}.{k}" if prefix else k) for k, v in data.items()}
     obj = cls(**kwargs)
     validate(obj)
@@ -429,8 +437,9 @@ class RegisterNodeSection:
     reliable_depth: int = 100  # history depth of the reliable profile (evaluation)
     queue_size: int = 2  # scans waiting for the worker; when full the OLDEST is dropped
     # sequential mode: describe scan t+1 in a second thread while scan t registers (one
-    # torch thread each: two cores busy); poses still go out in order
-    pipeline: bool = False
+    # torch thread each: two cores busy); poses still go out in order. false: one thread
+    # describes and registers each scan in turn (one core for a single-core budget)
+    pipeline: bool = True
     odom_frame: str = "odom"
     sensor_frame: str = ""  # "": the scan's header.frame_id
     # the body frame the odometry and TF are of (REP 105); "": the sensor frame itself
@@ -461,15 +470,20 @@ class RegisterNodeConfig(RegistratorConfig):
     # shipped network's time, at RR 100 % on consecutive validation scans (RTE 6.6 cm
     # against 6.3) and mRR 68.3 against 67.5 on pairs 5-50 m apart (docs/RESULTS.md,
     # "The register node at 10 Hz").
-    # One torch thread.  The loop runs in the main thread (ros/spin.py); live on the
-    # sample bag, 29 scans, the tiny student's median latency (player publish -> pose
-    # received) is 5-20 % lower at 2 threads than at 1 on a 2-core host (same table).  But
-    # on 2 cores two torch threads starve the executor's callback threads: in the
-    # live-eval test (FPFH path) the DDS-to-callback overhead reaches a median of 131 ms
-    # (p95 up to 507) at 2 against ~5 (p95 100-163) at 1.  Set 2 where the node has a
-    # core to spare for its callbacks, or more cores.
+    # One torch thread per stage, and node.pipeline on: the next scan is described while
+    # this one registers, so two cores work without two torch threads in one stage (on 2
+    # cores those starve the executor's callback threads: in the live-eval test, FPFH
+    # path, the DDS-to-callback overhead reached a median of 131 ms, p95 up to 507, at 2
+    # against ~5 at 1).  On 33 real KITTI scans in one process (2-core EPYC) the
+    # pipelined stages take 0.5-0.7x the time per scan of one thread in turn
+    # (docs/RESULTS.md, "The register node at 10 Hz").
     model: WeightsConfig = field(default_factory=lambda: WeightsConfig(checkpoint="tiny",
                                                                        num_threads=1))
+    # Returns beyond 40 m are cropped: 80 % of a real KITTI scan's voxels are left and
+    # consecutive scans register as reliably (306 validation pairs 0-4 m apart: RR 100 %
+    # both, RRE 0.16 deg against 0.17, RTE 7.6 cm against 6.6); the CLI keeps 100 m for
+    # pairs up to 50 m apart
+    data: DataConfig = field(default_factory=lambda: DataConfig(max_range=40.0))
     # 2000 samples, not the CLI's 5000 (the paper's protocol for pairs 5-50 m apart):
     # scans 0-4 m apart register as reliably (306 pairs of the validation drives 06 + 07:
     # RR 100 % either way, RRE 0.17 deg both, RTE 5.8 cm against 5.5), and matching plus

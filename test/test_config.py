@@ -40,6 +40,22 @@ def test_shipped_register_yaml_equals_defaults():
     assert set(flatten(read_yaml(path, "register"))) == set(flatten(to_dict(RegisterNodeConfig())))
 
 
+def test_a_section_given_in_part_keeps_the_schemas_own_defaults(tmp_path):
+    """The register node's model, matching and data sections differ from the plain
+    sections' defaults; setting one key of them keeps the node's other values."""
+    cfg = load_config(RegisterNodeConfig, overrides=["model.num_threads=2", "data.min_range=1",
+                                                     "matching.topk=1"])
+    node = RegisterNodeConfig()
+    assert (cfg.model.checkpoint, cfg.model.num_threads) == (node.model.checkpoint, 2)
+    assert (cfg.data.max_range, cfg.data.min_range) == (node.data.max_range, 1.0)
+    assert (cfg.matching.num_samples, cfg.matching.topk) == (node.matching.num_samples, 1)
+    path = tmp_path / "p.yaml"
+    path.write_text("register:\n  ros__parameters:\n    model:\n      num_threads: 2\n")
+    assert load_config(RegisterNodeConfig, path, node_name="register").model.checkpoint == "tiny"
+    # the registrator's own schema keeps its own defaults
+    assert load_config(RegistratorConfig, overrides=["data.min_range=1"]).data.max_range == 100.0
+
+
 def test_unknown_key_is_an_error_naming_the_section():
     with pytest.raises(ConfigError, match=r"unknown config key\(s\) in 'sc2pcr': k3"):
         load_config(RegistratorConfig, overrides=["sc2pcr.k3=1"])

@@ -11,7 +11,8 @@ class BenchOptions:
     threads: int = 0  # torch intra-op threads; 0: torch's default
     scan_source: str = "auto"  # auto (real KITTI scans when present), real or sim
     points: int = 0  # resize every scan to this many points; 0: as read
-    scans: int | None = None  # sim: timed scans per sensor; memory: scans fed to each node
+    scans: int | None = None  # sim: timed scans per sensor; memory: scans fed to each node;
+    # pipeline: scans per run
     correspondences: str | None = None  # sc2pcr: comma list of sizes
     sizes: str | None = None  # scaling: comma list of points per scan
     pairs: int = 3  # alternatives: pairs

@@ -14,6 +14,7 @@ this file only parses the options, states the machine and dispatches:
   ddp           training steps/s with 1 and 2 torchrun processes   (ddp.py)
   threads       one registration from the main thread vs a worker  (threads.py)
   gil           how long each per-scan step keeps other threads out (gil.py)
+  pipeline      the register node's loop: in turn and pipelined     (pipeline.py)
 
 Timings are median and p95 over ``--repeats`` runs; sections that run torch add a cuda
 column where CUDA is available.  Heavy imports wait until a section runs.
@@ -32,7 +33,7 @@ from pathlib import Path
 MODULES = {"sim": "simulator", "stages": "stages", "sc2pcr": "sc2pcr_sweep",
            "scaling": "scaling", "memory": "memory", "train": "training",
            "alternatives": "alternatives", "ddp": "ddp", "threads": "threads",
-           "gil": "gil"}
+           "gil": "gil", "pipeline": "pipeline"}
 SECTIONS = tuple(MODULES)
 
 
@@ -67,7 +68,8 @@ def add_verbs(sub) -> None:
                    help="resize every scan to this many points (0: as read; small values "
                         "make quick checks)")
     p.add_argument("--scans", type=int, default=None,
-                   help="sim: timed scans per sensor (10); memory: scans fed to each node (4)")
+                   help="sim: timed scans per sensor (10); memory: scans fed to each node (4); "
+                        "pipeline: scans per run (30)")
     p.add_argument("--correspondences", default=None,
                    help="sc2pcr: comma list (default 500,1000,2000,4000,8000)")
     p.add_argument("--sizes", default=None,

@@ -9,6 +9,7 @@ import json
 import pytest
 from ros_support import import_ros
 
+from integer_ros.bench import pipeline
 from integer_ros.bench.common import RANDOM_WEIGHTS
 from integer_ros.cli.main import main
 
@@ -170,6 +171,25 @@ def test_threads_section_times_main_and_worker_per_thread_count(tmp_path, capsys
         for caller in ("main", "worker"):
             assert positive(r[caller]["describe"]) and positive(r[caller]["register"])
     assert "worker" in text and "describe vs main" in text
+
+
+def test_pipeline_section_runs_the_nodes_loop_three_ways(tmp_path, capsys):
+    data, text = bench(tmp_path, capsys, "--sections", "pipeline", "--scans", "6", *QUICK)
+    res = data["pipeline"]
+    ways = {(r["way"], r["max_range"]) for r in res["rows"]}
+    assert ways == {(w, m) for w, _, _ in pipeline.WAYS for m in pipeline.RANGES}
+    for r in res["rows"]:
+        assert r["ms_per_scan"] > 0 and len(r["ms_per_scan_runs"]) == 1
+        # every scan of the run has a latency: the pipelined one registers all of them too
+        assert r["latency"]["runs"] == 6 and positive(r["latency"])
+    assert res["weights"] == "tiny" and res["scans_per_run"] == 6
+    assert "pipelined" in text and "vs 1 thread" in text
+
+
+def test_bounce_keeps_neighbours():
+    order = pipeline._bounce(4, 9)
+    assert order == [0, 1, 2, 3, 2, 1, 0, 1, 2]
+    assert pipeline._bounce(1, 3) == [0, 0, 0]
 
 
 def test_gil_section_pauses_per_step_in_open3d_and_compiled(tmp_path, capsys):
