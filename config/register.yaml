@@ -55,7 +55,7 @@
       yaw_switch_margin: 0.05
       overlap_height: 0.7
       pose_alternatives: 0
-      auto_min_inliers: 100    # method auto: FPFH also runs below this many inliers,
+      auto_min_inliers: 40     # method auto: FPFH also runs below this many inliers,
       auto_min_overlap: 0.4    # or below this above-ground overlap (or not converged)
       auto_switch_margin: 0.02 # FPFH's pose needs this much more overlap to replace it
     node:

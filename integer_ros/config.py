@@ -489,6 +489,13 @@ class RegisterNodeConfig(RegistratorConfig):
     # RR 100 % either way, RRE 0.17 deg both, RTE 5.8 cm against 5.5), and matching plus
     # SC2-PCR take ~22 ms instead of ~118 (docs/RESULTS.md, "The register node at 10 Hz")
     matching: MatchingConfig = field(default_factory=lambda: MatchingConfig(num_samples=2000))
+    # auto's inlier bar scaled with the samples (100 of 5000 -> 40 of 2000: the same
+    # inlier ratio).  At 100 a scan 4-8 scans behind its target (a replay at 10 Hz that
+    # drops some) called FPFH on most pairs of the sample bag and fell further behind; at
+    # 40, RR of auto on 400 validation pairs 0-10 m apart is the same in every bin (100 %)
+    # (docs/RESULTS.md, "The register node at 10 Hz")
+    registration: RegistrationConfig = field(
+        default_factory=lambda: RegistrationConfig(auto_min_inliers=40))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 
 
