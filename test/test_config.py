@@ -56,6 +56,23 @@ def test_a_section_given_in_part_keeps_the_schemas_own_defaults(tmp_path):
     assert load_config(RegistratorConfig, overrides=["data.min_range=1"]).data.max_range == 100.0
 
 
+def test_the_cli_takes_the_registrators_defaults_and_the_nodes_from_register_yaml():
+    from pathlib import Path
+
+    from integer_ros.cli.common import registrator_config
+
+    cli, plain = registrator_config(None, ["model.num_threads=2"]), RegistratorConfig()
+    assert (cli.model.checkpoint, cli.data.max_range, cli.matching.num_samples,
+            cli.registration.auto_min_inliers) == (plain.model.checkpoint, plain.data.max_range,
+                                                   plain.matching.num_samples,
+                                                   plain.registration.auto_min_inliers)
+    assert cli.model.num_threads == 2
+    node_file = Path(__file__).resolve().parents[1] / "config" / "register.yaml"
+    node = registrator_config(node_file, [])
+    assert (node.model.checkpoint, node.data.max_range, node.matching.num_samples) == (
+        "tiny", RegisterNodeConfig().data.max_range, RegisterNodeConfig().matching.num_samples)
+
+
 def test_unknown_key_is_an_error_naming_the_section():
     with pytest.raises(ConfigError, match=r"unknown config key\(s\) in 'sc2pcr': k3"):
         load_config(RegistratorConfig, overrides=["sc2pcr.k3=1"])

@@ -30,11 +30,12 @@ def registrator_config(config: Path | None, overrides: list[str], method: str | 
     """The config from a YAML file, ``--set`` overrides and the shortcut flags.
 
     The register node's schema is used so that config/register.yaml serves the CLI too
-    (its ``node.*`` section is simply unused here). Where no file or override sets it,
-    ``matching.num_samples`` is :class:`~integer_ros.config.MatchingConfig`'s 5000 (the
-    protocol of pairs 5-50 m apart), not the node's 2000 for consecutive scans.
+    (its ``node.*`` section is simply unused here). Where no file or override sets them,
+    the registration values are :class:`~integer_ros.config.RegistratorConfig`'s, not the
+    node's: the shipped weights, 5000 samples (the protocol of pairs 5-50 m apart), the
+    100 m range and auto's inlier bar of 100.
     """
-    from integer_ros.config import MatchingConfig, RegisterNodeConfig, load_config
+    from integer_ros.config import RegisterNodeConfig, RegistratorConfig, load_config, to_dict
 
     overrides = list(overrides)
     if method:
@@ -44,7 +45,7 @@ def registrator_config(config: Path | None, overrides: list[str], method: str | 
     if device:
         overrides.append(f"model.device={device}")
     return load_config(RegisterNodeConfig, config, overrides, node_name="register",
-                       defaults={"matching": {"num_samples": MatchingConfig().num_samples}})
+                       defaults=to_dict(RegistratorConfig()))
 
 
 def config_from_args(args: argparse.Namespace):

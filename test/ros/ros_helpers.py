@@ -14,7 +14,10 @@ from integer_ros.ros.tools.harness import NodeProcess, Recorder, RosGraph, wait_
 FRAMES = 21  # 20 consecutive pairs: 95% allows one failure
 # Small enough for 2 shared CPU cores: FPFH + SC2-PCR on ~24k-point VLP-16 scans takes
 # ~0.3 s a pair with 1000 samples (5000, the default, takes ~3.5 s and is as accurate here).
-FAST = {"matching": {"num_samples": 1000}, "model": {"checkpoint": "none"}}
+# FPFH, 1000 samples, and the CLI's 100 m range: the sparse simulated VLP-16 of these tests
+# drifts 2.36 m over its 20 pairs at the node's 40 m against 1.81 m at 100 m
+FAST = {"matching": {"num_samples": 1000}, "model": {"checkpoint": "none"},
+        "data": {"max_range": 100.0}}
 NODE_READY_S = 120.0
 
 
