@@ -1,10 +1,11 @@
 """`integer-ros demo`: the README's first command on a bundled default.
 
 1. offline evaluation of the sample bag by the paper's protocol (distance bins);
-2. live replay of the same bag through a real register node over DDS (loopback), which
-   prints the per-pair table of consecutive scans and the live latency.
-Both use the bundled weights (or the FPFH fallback when none are installed) and write
-timestamped results folders with plots.
+2. live replay of the same bag through a real register node over DDS (loopback), with the
+   node's defaults (RegisterNodeConfig: the tiny student, 2000 samples, 40 m, pipelined),
+   which prints the per-pair table of consecutive scans and the live latency.
+Both use bundled weights (the CLI's shipped ones offline; the FPFH fallback when none are
+installed) and write timestamped results folders with plots.
 """
 
 from __future__ import annotations
@@ -44,5 +45,9 @@ def run_demo(args: argparse.Namespace) -> int:
     rc = evaluate.run(offline, cfg)
     if rc or args.no_live:
         return rc
-    print("\n== live replay through the register node (consecutive scans, DDS on loopback)")
-    return evaluate.run(dataclasses.replace(offline, max_pairs_per_bin=0), cfg, live=True)
+    print("\n== live replay through the register node with its defaults (consecutive scans, "
+          "DDS on loopback)")
+    from integer_ros.config import RegisterNodeConfig
+
+    return evaluate.run(dataclasses.replace(offline, max_pairs_per_bin=0), RegisterNodeConfig(),
+                        live=True)
