@@ -28,17 +28,16 @@ def threads(num: int | None = None):
     """numba's parallel loops on ``num`` threads meanwhile; ``None``: torch's thread
     count where torch is loaded, else numba's default (all cores). Yields the count
     in effect (1 without numba)."""
+    torch = sys.modules.get("torch")
+    torch_threads = torch.get_num_threads() if torch is not None else None
     if num is None:
-        torch = sys.modules.get("torch")
-        num = torch.get_num_threads() if torch is not None else None
+        num = torch_threads
     if not AVAILABLE:
         yield 1
         return
     if num is None:
         yield numba.get_num_threads()
         return
-    torch = sys.modules.get("torch")
-    torch_threads = torch.get_num_threads() if torch is not None else None
     saved = numba.get_num_threads()
     numba.set_num_threads(max(1, min(num, numba.config.NUMBA_NUM_THREADS)))
     try:

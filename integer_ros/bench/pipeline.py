@@ -37,9 +37,10 @@ SCANS = 30  # per run (--scans): there and back through the sequence
 
 
 def _bounce(n: int, count: int) -> list[int]:
-    """Frame indices 0 .. n-1, n-2 .. 1, 0 .. for ``count`` scans."""
-    period = max(1, 2 * (n - 1))
-    return [min(i % period, period - i % period) if n > 1 else 0 for i in range(count)]
+    """Frame indices 0 .. n-1, n-2 .. 1, 0 .. for ``count`` scans (the soak's order)."""
+    from integer_ros.evaluation.soak_stats import bounce
+
+    return [bounce(n, i) for i in range(count)]
 
 
 def _in_turn(reg, clouds) -> tuple[float, list[float]]:
@@ -81,11 +82,12 @@ def _pipelined(reg, clouds, threads: int) -> tuple[float, list[float]]:
     return time.perf_counter() - t0, latency
 
 
-def _registrator(weights: str, threads: int, max_range: float):
+def _registrator(weights: str, max_range: float):
+    """The node's registrator at ``max_range``; each run sets its own torch threads."""
     from integer_ros.config import RegisterNodeConfig, load_config
     from integer_ros.registration.registrator import Registrator
 
-    overrides = [f"model.num_threads={threads}", f"data.max_range={max_range}"]
+    overrides = [f"data.max_range={max_range}"]
     if weights:
         overrides.append(f"model.checkpoint={weights}")
     return Registrator(load_config(RegisterNodeConfig, overrides=overrides))
@@ -102,14 +104,14 @@ def run(args: BenchOptions) -> dict:
     clouds = [resize(data.clouds[i], args.points) for i in order]
     weights = args.weights.split(",")[0].strip() if args.weights else ""
     saved = torch.get_num_threads()
-    regs = {(t, r): _registrator(weights, t, r) for t in (1, 2) for r in RANGES}
+    regs = {r: _registrator(weights, r) for r in RANGES}
     runs: dict = {}
     try:
         for _ in range(args.repeats + 1):  # the first round warms every way up, untimed
             for max_range in RANGES:
                 for name, threads, piped in WAYS:
                     torch.set_num_threads(threads)
-                    reg = regs[(threads, max_range)]
+                    reg = regs[max_range]
                     wall, lat = (_pipelined(reg, clouds, threads) if piped
                                  else _in_turn(reg, clouds))
                     runs.setdefault((name, max_range), []).append((wall / len(clouds), lat))
@@ -122,7 +124,7 @@ def run(args: BenchOptions) -> dict:
                      "ms_per_scan": float(np.median([w for w, _ in timed]) * 1e3),
                      "ms_per_scan_runs": [round(w * 1e3, 1) for w, _ in timed],
                      "latency": stats_ms([x for _, lat in timed for x in lat])})
-    model = regs[(1, RANGES[0])].cfg.model.checkpoint
+    model = regs[RANGES[0]].cfg.model.checkpoint
     return {"rows": rows, "scans": data.source, "weights": model, "scans_per_run": len(clouds),
             "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "(unset)")}
 
