@@ -67,6 +67,7 @@
       reliable_depth: 100
       queue_size: 2
       pipeline: true     # describe the next scan while this one registers (2 cores); false: one core
+      executor_threads: 1   # the callbacks' executor: 1 single-threaded, more multi-threaded
       odom_frame: odom
       sensor_frame: ''
       base_frame: ''            # e.g. base_link; '': the odometry is of the sensor frame

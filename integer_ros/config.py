@@ -440,6 +440,11 @@ class RegisterNodeSection:
     # torch thread each: two cores busy); poses still go out in order. false: one thread
     # describes and registers each scan in turn (one core for a single-core budget)
     pipeline: bool = True
+    # threads of the executor that runs the callbacks (decode and enqueue, services, QoS
+    # check) beside the registration loop: 1 is rclpy's SingleThreadedExecutor, more a
+    # MultiThreadedExecutor. The callbacks are short; one executor thread leaves the two
+    # stages more of a 2-core CPU (docs/RESULTS.md, "The register node at 10 Hz")
+    executor_threads: int = 1
     odom_frame: str = "odom"
     sensor_frame: str = ""  # "": the scan's header.frame_id
     # the body frame the odometry and TF are of (REP 105); "": the sensor frame itself
@@ -503,6 +508,7 @@ def _validate_node(cfg: RegisterNodeSection) -> None:
     _check(cfg.mode in NODE_MODES, f"node.mode '{cfg.mode}': use one of {', '.join(NODE_MODES)}")
     _check(cfg.qos in QOS_CHOICES, f"node.qos '{cfg.qos}': use one of {', '.join(QOS_CHOICES)}")
     _check(cfg.queue_size >= 1 and cfg.reliable_depth >= 1, "node queue sizes must be >= 1")
+    _check(cfg.executor_threads >= 1, "node.executor_threads must be >= 1")
     _check(cfg.pair_slop >= 0 and cfg.keyframe_distance >= 0 and cfg.keyframe_time >= 0,
            "node.pair_slop / keyframe thresholds must be >= 0")
     _check(cfg.diagnostics_period > 0, "node.diagnostics_period must be > 0")

@@ -136,6 +136,7 @@ class RegisterNode(LoopNode, Node):
         )
 
         n = self.cfg.node
+        self.executor_threads = n.executor_threads  # run_node builds its executor with it
         self._tf_type = self._tf_message_type(n.publish_tf)  # ConfigError before torch
         self.frames: BaseFrame | None = BaseFrame(transform_from_xyz_rpy(n.base_T_sensor))
         self._static = self._static_tree(n)  # ConfigError before torch

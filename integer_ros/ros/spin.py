@@ -17,7 +17,8 @@ from contextlib import contextmanager
 from typing import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (Executor, ExternalShutdownException, MultiThreadedExecutor,
+                             SingleThreadedExecutor)
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -61,6 +62,10 @@ def run_node(make_node: Callable[..., Node], name: str, args: list[str] | None =
              threads: int = 3, main_loop: bool = False) -> int:
     """init / spin / destroy_node / shutdown; Ctrl-C exits 0, a config error exits 2.
 
+    The executor has ``threads`` threads, or the node's own ``executor_threads`` where it
+    has one (read from its parameters, so the executor is built after the node): 1 is
+    rclpy's SingleThreadedExecutor, more a MultiThreadedExecutor of that many.
+
     ``main_loop``: ``make_node(worker_thread=False)`` builds a :class:`LoopNode`; its loop
     runs in this (the main) thread and the executor spins in a background thread.  SIGINT and SIGTERM
     then ask the loop to stop after its current item (a second signal interrupts), so a
@@ -73,7 +78,7 @@ def run_node(make_node: Callable[..., Node], name: str, args: list[str] | None =
         print(f"{name}: error: bad ROS arguments: {err}", file=sys.stderr)
         return 2
     node = None
-    executor = MultiThreadedExecutor(num_threads=threads)
+    executor: Executor | None = None
     stop_asked = threading.Event()
 
     def stop() -> None:
@@ -84,6 +89,10 @@ def run_node(make_node: Callable[..., Node], name: str, args: list[str] | None =
     try:
         with _stop_on_signals(stop, enabled=main_loop):
             node = make_node(worker_thread=False) if main_loop else make_node()
+            threads = getattr(node, "executor_threads", threads)
+            executor = make_executor(threads)
+            node.get_logger().info(f"callbacks run on a {type(executor).__name__}"
+                                   f"{f' of {threads} threads' if threads > 1 else ''}")
             executor.add_node(node)
             if stop_asked.is_set():  # a signal while the node was being built
                 node.stop_worker()
@@ -100,17 +109,25 @@ def run_node(make_node: Callable[..., Node], name: str, args: list[str] | None =
         # Ctrl-C shuts the context down from the signal handler; an executor that is just
         # building its wait set then raises RCLError ("context is not valid") instead of
         # ExternalShutdownException (seen once in 3000 scans of `soak --node adapt`).
-        if rclpy.ok(context=executor.context):
+        if executor is None or rclpy.ok(context=executor.context):
             raise
     finally:
-        executor.shutdown()
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
 
-def _spin_beside(executor: MultiThreadedExecutor, node: LoopNode) -> None:
+def make_executor(threads: int) -> Executor:
+    """rclpy's SingleThreadedExecutor for 1 thread, a MultiThreadedExecutor for more."""
+    if threads <= 1:
+        return SingleThreadedExecutor()
+    return MultiThreadedExecutor(num_threads=threads)
+
+
+def _spin_beside(executor: Executor, node: LoopNode) -> None:
     """The node's loop here, the executor in a daemon thread; an executor failure stops
     the loop and is raised here."""
     failure: list[BaseException] = []

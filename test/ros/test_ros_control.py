@@ -118,7 +118,8 @@ def test_params_file_start_sensor_data_input_and_ctrl_c_exit_zero(sim_sequence, 
 
     node = start_node(None, "--params-file", str(ROOT / "config" / "register.yaml"),
                       "-p", "model.checkpoint:=none", "-p", "matching.num_samples:=1000",
-                      "-p", "node.odom_frame:=map_odom", "-r", "points:=/velodyne_points")
+                      "-p", "node.odom_frame:=map_odom", "-p", "node.executor_threads:=3",
+                      "-r", "points:=/velodyne_points")
     pub = graph.node.create_publisher(PointCloud2, "/velodyne_points", reliable())
     rec = Recorder(graph.node, lockstep=False, probe=False)
     wait_ready(node, rec, [pub])
@@ -137,6 +138,7 @@ def test_params_file_start_sensor_data_input_and_ctrl_c_exit_zero(sim_sequence, 
     assert all(a.msg.header.frame_id == "velodyne" for a in rec.run.relative.values())
     assert all(a.msg.header.frame_id == "map_odom" for a in rec.run.odometry.values())
     assert node.stop() == 0
+    assert "callbacks run on a MultiThreadedExecutor of 3 threads" in node.log_path.read_text()
 
 
 def test_sigterm_finishes_the_scan_in_progress_and_exits_zero(sim_sequence, graph,
@@ -158,6 +160,7 @@ def test_sigterm_finishes_the_scan_in_progress_and_exits_zero(sim_sequence, grap
     assert node.stop(sig=signal.SIGTERM) == 0
     log = node.log_path.read_text(errors="replace")
     assert "Traceback" not in log, log[-2000:]
+    assert "callbacks run on a SingleThreadedExecutor" in log  # node.executor_threads: 1
 
 
 @pytest.mark.parametrize("cmd", [
