@@ -20,7 +20,8 @@ The growth statistic, robust to single spikes and to the allocations of a warm-u
 
 Fewer than two samples after warm-up cannot be judged: the verdict is FAIL, with that
 reason. :func:`problems` adds what else fails a soak (lost scans, worker errors, an
-unclean exit); :func:`bounce` is the order in which a soak loops over a bag.
+unclean exit); :func:`bounce` is the order in which a soak loops over a bag;
+:func:`latency` sums up the register node's per-scan times (reported, not judged).
 """
 
 from __future__ import annotations
@@ -174,6 +175,31 @@ def problems(node: str, c: dict, lockstep: bool) -> list[str]:
 
 
 # --------------------------------------------------------------------------- printing
+
+LATENCY_STAGES = ("node_total", "queue_wait", "describe", "register")
+
+
+def latency(end_to_end_ms: list[float], timing: dict[int, dict[str, float]]) -> dict:
+    """Median, p95 and max of each answered scan's times (ms): ``end_to_end`` from the
+    soak's publish to the pose's arrival, and the node's own ``~/timing`` of each scan
+    (``node_total``: callback to publish, and its stages); names without values are left
+    out."""
+    def summary(values: list[float]) -> dict:
+        v = sorted(values)
+        p95 = v[min(len(v) - 1, math.ceil(0.95 * len(v)) - 1)]
+        return {"scans": len(v), "median_ms": median(v), "p95_ms": p95, "max_ms": v[-1]}
+
+    series = {"end_to_end": list(end_to_end_ms)}
+    for name in LATENCY_STAGES:
+        series[name] = [t[name] for t in timing.values() if name in t]
+    return {name: summary(v) for name, v in series.items() if v}
+
+
+def format_latency(lat: dict) -> str:
+    """One line per series of :func:`latency`."""
+    return "\n".join(f"latency {name}: median {s['median_ms']:.1f} ms, p95 {s['p95_ms']:.1f}, "
+                     f"max {s['max_ms']:.1f} ({s['scans']} scans)" for name, s in lat.items())
+
 
 def _mib(kb: float) -> str:
     return f"{kb / KIB:.1f}"

@@ -11,9 +11,11 @@ from integer_ros.evaluation.soak_stats import (
     Limits,
     Sample,
     bounce,
+    format_latency,
     format_samples,
     format_verdict,
     judge,
+    latency,
     problems,
     read_sample,
     windows,
@@ -129,3 +131,19 @@ def test_problems_beyond_growth():
     v = judge(series(np.full(30, 500.0)), 60)
     assert format_verdict(v, reasons=["the node exited with 1 on SIGINT"]).endswith(
         "FAIL: the node exited with 1 on SIGINT")
+
+
+def test_latency_sums_up_each_series_and_leaves_out_empty_ones():
+    e2e = [float(v) for v in range(1, 101)]  # 1 .. 100 ms
+    timing = {s: {"node_total": 10.0 * s, "describe": 5.0} for s in range(1, 21)}
+    timing[99] = {"describe": 7.0}  # a scan without node_total
+    lat = latency(e2e, timing)
+    assert lat["end_to_end"] == {"scans": 100, "median_ms": 50.5, "p95_ms": 95.0,
+                                 "max_ms": 100.0}
+    assert lat["node_total"]["scans"] == 20 and lat["node_total"]["max_ms"] == 200.0
+    assert lat["node_total"]["p95_ms"] == 190.0 and lat["node_total"]["median_ms"] == 105.0
+    assert lat["describe"]["scans"] == 21 and lat["describe"]["max_ms"] == 7.0
+    assert "register" not in lat and "queue_wait" not in lat
+    text = format_latency(lat)
+    assert "latency end_to_end: median 50.5 ms, p95 95.0, max 100.0 (100 scans)" in text
+    assert latency([], {}) == {} and format_latency({}) == ""

@@ -150,9 +150,11 @@ def soak(opts: SoakOptions, out: Path, progress: Progress | None = None) -> tupl
 
     from integer_ros.evaluation.soak_stats import (
         Limits,
+        format_latency,
         format_samples,
         format_verdict,
         judge,
+        latency,
         problems,
     )
 
@@ -182,14 +184,17 @@ def soak(opts: SoakOptions, out: Path, progress: Progress | None = None) -> tupl
     limits = Limits(rss_pct=opts.max_growth)
     verdict = judge(samples, warmup, limits)
     reasons = verdict.reasons + problems(opts.node, counts, lockstep)
-    text = "\n".join((format_samples(samples, warmup),
-                      ", ".join(f"{k} {v}" for k, v in counts.items()),
-                      format_verdict(verdict, limits, reasons)))
+    lat = (latency(rec.run.latencies_ms().tolist(), rec.run.timing)
+           if opts.node == "register" else {})
+    text = "\n".join(part for part in (format_samples(samples, warmup),
+                                       ", ".join(f"{k} {v}" for k, v in counts.items()),
+                                       format_latency(lat),
+                                       format_verdict(verdict, limits, reasons)) if part)
     report = {"node": opts.node, "bag": str(opts.bag), "scans": opts.scans, "bag_scans":
               len(scans[0]), "points_per_scan_median": scans[3], "voxel": opts.voxel,
               "max_points": opts.max_points, "mode": "lock-step" if lockstep else
               f"{opts.rate:g} Hz", "sample_every": opts.sample_every, "warmup_scans": warmup,
-              "wall_s": round(wall, 1), "counts": counts, "verdict": verdict.to_dict(),
+              "wall_s": round(wall, 1), "counts": counts, "latency": lat, "verdict": verdict.to_dict(),
               "passed": not reasons, "reasons": reasons,
               "samples": [vars(s) for s in samples], "results": str(out)}
     return text, report
