@@ -65,7 +65,7 @@
       pair_slop: 0.05
       qos: auto                 # reliable while every input publisher is; else best effort
       reliable_depth: 100
-      queue_size: 2
+      queue_size: 1             # waiting scans; when full the oldest is dropped
       pipeline: true     # describe the next scan while this one registers (2 cores); false: one core
       executor_threads: 1   # the callbacks' executor: 1 single-threaded, more multi-threaded
       odom_frame: odom

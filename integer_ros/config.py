@@ -435,7 +435,11 @@ class RegisterNodeSection:
     # "sensor_data": always best effort, depth 5; "reliable": always, reliable_depth
     qos: str = "auto"
     reliable_depth: int = 100  # history depth of the reliable profile (evaluation)
-    queue_size: int = 2  # scans waiting for the worker; when full the OLDEST is dropped
+    # scans waiting for the worker; when full the OLDEST is dropped. 1: with node.pipeline
+    # three more are in hand (described, describing, registering); at 10 Hz on 2 cores a
+    # node that falls behind answers as many scans with 1 as with 2 and each ~100 ms
+    # sooner (docs/RESULTS.md, "The register node at 10 Hz")
+    queue_size: int = 1
     # sequential mode: describe scan t+1 in a second thread while scan t registers (one
     # torch thread each: two cores busy); poses still go out in order. false: one thread
     # describes and registers each scan in turn (one core for a single-core budget)
