@@ -6,6 +6,9 @@ Methods (all through :class:`~integer_ros.registration.registrator.Registrator`,
   fpfh+ransac     FPFH + Open3D's feature RANSAC (100k iterations, the reference baseline)
   fpfh+sc2pcr     FPFH + SC2-PCR
   learned+sc2pcr  the student network (shipped weights, else random: see ``weights``)
+  register node   the register node's registrator (``RegisterNodeConfig``: the tiny
+                  student, 2000 samples, the 40 m crop, ``auto``) at its own torch thread
+                  count (``model.num_threads``, one per stage); the bench's is restored
 
 Pairs 5-10 m apart: real KITTI frames ``REAL_GAP`` apart (~0.75 m per frame, no ground
 truth, so no success column), or simulated pairs picked by
@@ -14,7 +17,7 @@ truth, so no success column), or simulated pairs picked by
 ``register(source, target)`` from raw scans (both scans described); ``x learned`` is the
 ratio of a method's median time to the learned path's on the same device (Open3D's RANSAC
 runs on the CPU only: in the cuda column its CPU time is set against the learned path's
-cuda time).
+cuda time); the last line says how many times the node's time per pair RANSAC takes.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from integer_ros.bench.common import (
 from integer_ros.bench.options import BenchOptions
 
 METHODS = ("fpfh-ransac", "fpfh", "learned")  # rows named as evaluate --compare names them
+NODE_ROW = "register node"
 REAL_GAP = 8  # ~6 m between real KITTI frames
 SIM_STRIDE = 8  # simulated pairs start every 8th frame (~8 m): distinct places
 
@@ -62,11 +66,34 @@ def pick_pairs(source: str, count: int, points: int):
     return clouds, picks, scans.source
 
 
+def node_registrator(device: str):
+    """The register node's registrator (its schema's defaults) on ``device``."""
+    from integer_ros.config import RegisterNodeConfig
+    from integer_ros.registration.registrator import Registrator
+
+    reg = Registrator(RegisterNodeConfig(), device=device)
+    return reg, reg.cfg.model.checkpoint
+
+
 def bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
     """Time per pair (every pair ``repeats`` times) and success where the truth is known."""
+    import torch
+
+    saved = torch.get_num_threads()
+    try:
+        return _bench_method(method, device, clouds, picks, repeats)
+    finally:
+        torch.set_num_threads(saved)  # the node's registrator sets its own
+
+
+def _bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
+    import torch
+
     from integer_ros.evaluation.metrics import score_pair
 
-    reg, weights = bench_registrator(device, method)
+    reg, weights = (node_registrator(device) if method == NODE_ROW
+                    else bench_registrator(device, method))
+    threads = torch.get_num_threads()
     times, scored = [], []
     reg.register(clouds[picks[0][1]], clouds[picks[0][0]])  # warm-up (imports, allocations)
     for _ in range(max(1, repeats)):
@@ -79,7 +106,8 @@ def bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
             if pair is not None and len(scored) < len(picks):
                 scored.append(score_pair(pair, res.T_target_source, res.converged,
                                          res.num_inliers, res.timings_ms.get("total", 0.0)))
-    out = {**stats_ms(times), "weights": weights, "method_used": res.method}
+    out = {**stats_ms(times), "weights": weights, "method_used": res.method,
+           "torch_threads": threads}
     if scored:
         ok = [o for o in scored if o.success]
         out.update(success=len(ok), scored=len(scored),
@@ -94,13 +122,13 @@ def run(args: BenchOptions) -> dict:
     clouds, picks, scans = pick_pairs(args.scan_source, getattr(args, "pairs", 3), args.points)
     devs = devices()
     rows = []
-    for method in METHODS:
+    for method in (*METHODS, NODE_ROW):
         # FPFH and Open3D's RANSAC run on the CPU whatever the torch device
         row_devs = devs if method != "fpfh-ransac" else ["cpu"]
-        rows.append({"method": ROW_NAMES[method],
+        rows.append({"method": ROW_NAMES.get(method, method),
                      **{d: bench_method(method, d, clouds, picks, args.repeats)
                         for d in row_devs}})
-    learned = rows[-1]
+    learned = rows[len(METHODS) - 1]
     for r in rows:
         for d in devs:  # a CPU-only method is compared with the learned path on each device
             own = r[d] if d in r else r["cpu"]
@@ -109,7 +137,9 @@ def run(args: BenchOptions) -> dict:
     return {"rows": rows, "devices": devs, "scans": scans,
             "pairs": [{"target": t, "source": s,
                        "distance_m": None if p is None else p.distance} for t, s, p in picks],
-            "weights": learned["cpu"]["weights"],
+            "weights": learned["cpu"]["weights"], "node_weights": rows[-1]["cpu"]["weights"],
+            "node_threads": rows[-1]["cpu"]["torch_threads"],
+            "ransac_over_node": rows[0]["cpu"]["median_ms"] / rows[-1]["cpu"]["median_ms"],
             "points_mean": float(np.mean([len(c) for c in clouds.values()]))}
 
 
@@ -133,4 +163,7 @@ def format_lines(res: dict) -> list[str]:
         line += (f" {c['success']:>4d}/{c['scored']:<3d} {c['rre_deg']:>8.2f} {c['rte_m']:>7.2f}"
                  if "scored" in c else f" {'n/a':>8} {'-':>8} {'-':>7}")
         lines.append(line)
+    lines.append(f"FPFH + RANSAC takes {res['ransac_over_node']:.1f}x the register node's time "
+                 f"per pair (CPU; the node's network {res['node_weights']}, "
+                 f"{res['node_threads']} torch thread(s))")
     return lines

@@ -137,7 +137,7 @@ def test_alternatives_section_compares_methods_on_pairs_with_ground_truth(tmp_pa
     data, text = bench(tmp_path, capsys, "--sections", "alternatives", "--pairs", "1", *QUICK)
     res = data["alternatives"]
     rows = {r["method"]: r for r in res["rows"]}
-    assert set(rows) == {"fpfh+ransac", "fpfh+sc2pcr", "learned+sc2pcr"}
+    assert set(rows) == {"fpfh+ransac", "fpfh+sc2pcr", "learned+sc2pcr", "register node"}
     assert len(res["pairs"]) == 1 and 5.0 <= res["pairs"][0]["distance_m"] < 10.0
     for r in rows.values():
         assert positive(r["cpu"]) and r["cpu"]["scored"] == 1 and r["cpu"]["x_learned"] > 0
@@ -145,6 +145,17 @@ def test_alternatives_section_compares_methods_on_pairs_with_ground_truth(tmp_pa
     assert rows["learned+sc2pcr"]["cpu"]["method_used"] == "learned+sc2pcr"
     assert rows["fpfh+sc2pcr"]["cpu"]["method_used"] == "fpfh+sc2pcr" and "x learned" in text
     assert rows["fpfh+ransac"]["cpu"]["method_used"] == "fpfh-ransac"
+    node = rows["register node"]["cpu"]
+    assert node["weights"] == "tiny" and node["method_used"].startswith(("learned", "fpfh"))
+    assert node["torch_threads"] == 1 and res["node_threads"] == 1  # model.num_threads
+    import torch
+
+    bench_threads = data["machine"]["torch_threads"]
+    assert rows["learned+sc2pcr"]["cpu"]["torch_threads"] == bench_threads
+    assert torch.get_num_threads() == bench_threads  # restored after the node's row
+    assert res["ransac_over_node"] == pytest.approx(
+        rows["fpfh+ransac"]["cpu"]["median_ms"] / node["median_ms"])
+    assert f"FPFH + RANSAC takes {res['ransac_over_node']:.1f}x the register node's" in text
 
 
 @pytest.mark.ros
