@@ -102,7 +102,8 @@ def _announcements(graph) -> list[str]:
 def _side_register(start_node):
     """A register node that listens elsewhere: only the adapt node trains on the bag."""
     return start_node(merge(FAST, {"model": {"num_threads": 1},
-                                   "node": {"qos": "reliable", "diagnostics_period": 0.3}}),
+                                   "node": {"qos": "reliable", "diagnostics_period": 0.3,
+                                            "queue_size": 10}}),  # two scans at once
                       "-r", "points:=/register_points")
 
 

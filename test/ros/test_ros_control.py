@@ -149,7 +149,9 @@ def test_sigterm_finishes_the_scan_in_progress_and_exits_zero(sim_sequence, grap
 
     from sensor_msgs.msg import PointCloud2
 
-    node = start_node(merge(FAST, {"node": {"qos": "reliable"}}))
+    # the three scans go out at once: a queue of one may keep only the last (the default
+    # drop policy), which has no pair
+    node = start_node(merge(FAST, {"node": {"qos": "reliable", "queue_size": 10}}))
     pub = graph.node.create_publisher(PointCloud2, "/points", reliable())
     rec = Recorder(graph.node, lockstep=False, probe=False)
     wait_ready(node, rec, [pub])
