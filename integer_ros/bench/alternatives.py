@@ -32,6 +32,7 @@ from integer_ros.bench.common import (
     devices,
     frame_count,
     load_scans,
+    node_registrator,
     resize,
     resolve_source,
     sim_config,
@@ -66,33 +67,18 @@ def pick_pairs(source: str, count: int, points: int):
     return clouds, picks, scans.source
 
 
-def node_registrator(device: str):
-    """The register node's registrator (its schema's defaults) on ``device``."""
-    from integer_ros.config import RegisterNodeConfig
-    from integer_ros.registration.registrator import Registrator
-
-    reg = Registrator(RegisterNodeConfig(), device=device)
-    return reg, reg.cfg.model.checkpoint
-
-
 def bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
     """Time per pair (every pair ``repeats`` times) and success where the truth is known."""
     import torch
 
-    saved = torch.get_num_threads()
-    try:
-        return _bench_method(method, device, clouds, picks, repeats)
-    finally:
-        torch.set_num_threads(saved)  # the node's registrator sets its own
-
-
-def _bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
-    import torch
-
     from integer_ros.evaluation.metrics import score_pair
 
-    reg, weights = (node_registrator(device) if method == NODE_ROW
-                    else bench_registrator(device, method))
+    saved = torch.get_num_threads()  # the node's registrator sets its own: restored after
+    if method == NODE_ROW:
+        reg = node_registrator(device)
+        weights = reg.cfg.model.checkpoint
+    else:
+        reg, weights = bench_registrator(device, method)
     threads = torch.get_num_threads()
     times, scored = [], []
     reg.register(clouds[picks[0][1]], clouds[picks[0][0]])  # warm-up (imports, allocations)
@@ -106,6 +92,7 @@ def _bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict
             if pair is not None and len(scored) < len(picks):
                 scored.append(score_pair(pair, res.T_target_source, res.converged,
                                          res.num_inliers, res.timings_ms.get("total", 0.0)))
+    torch.set_num_threads(saved)
     out = {**stats_ms(times), "weights": weights, "method_used": res.method,
            "torch_threads": threads}
     if scored:
@@ -128,7 +115,9 @@ def run(args: BenchOptions) -> dict:
         rows.append({"method": ROW_NAMES.get(method, method),
                      **{d: bench_method(method, d, clouds, picks, args.repeats)
                         for d in row_devs}})
-    learned = rows[len(METHODS) - 1]
+    named = {r["method"]: r for r in rows}
+    learned, ransac, node = (named[ROW_NAMES["learned"]], named[ROW_NAMES["fpfh-ransac"]],
+                             named[NODE_ROW])
     for r in rows:
         for d in devs:  # a CPU-only method is compared with the learned path on each device
             own = r[d] if d in r else r["cpu"]
@@ -137,9 +126,9 @@ def run(args: BenchOptions) -> dict:
     return {"rows": rows, "devices": devs, "scans": scans,
             "pairs": [{"target": t, "source": s,
                        "distance_m": None if p is None else p.distance} for t, s, p in picks],
-            "weights": learned["cpu"]["weights"], "node_weights": rows[-1]["cpu"]["weights"],
-            "node_threads": rows[-1]["cpu"]["torch_threads"],
-            "ransac_over_node": rows[0]["cpu"]["median_ms"] / rows[-1]["cpu"]["median_ms"],
+            "weights": learned["cpu"]["weights"], "node_weights": node["cpu"]["weights"],
+            "node_threads": node["cpu"]["torch_threads"],
+            "ransac_over_node": ransac["cpu"]["median_ms"] / node["cpu"]["median_ms"],
             "points_mean": float(np.mean([len(c) for c in clouds.values()]))}
 
 

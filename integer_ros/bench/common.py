@@ -234,6 +234,17 @@ def save_bench_weights(folder: Path, device="cpu") -> tuple[Path, str]:
     return save_checkpoint(Path(folder) / "bench_random.pt", model, cfg), weights
 
 
+def node_registrator(device="cpu", overrides: list[str] = ()):
+    """The register node's :class:`~integer_ros.registration.registrator.Registrator`: its
+    schema's defaults (``RegisterNodeConfig``) under ``overrides``. It sets torch's thread
+    count to the node's ``model.num_threads``."""
+    from integer_ros.config import RegisterNodeConfig, load_config
+    from integer_ros.registration.registrator import Registrator
+
+    return Registrator(load_config(RegisterNodeConfig, overrides=list(overrides)),
+                       device=device)
+
+
 def bench_registrator(device="cpu", method: str = "learned", overrides: list[str] = ()):
     """A :class:`~integer_ros.registration.registrator.Registrator` with the bench network.
 

@@ -84,13 +84,12 @@ def _pipelined(reg, clouds, threads: int) -> tuple[float, list[float]]:
 
 def _registrator(weights: str, max_range: float):
     """The node's registrator at ``max_range``; each run sets its own torch threads."""
-    from integer_ros.config import RegisterNodeConfig, load_config
-    from integer_ros.registration.registrator import Registrator
+    from integer_ros.bench.common import node_registrator
 
     overrides = [f"data.max_range={max_range}"]
     if weights:
         overrides.append(f"model.checkpoint={weights}")
-    return Registrator(load_config(RegisterNodeConfig, overrides=overrides))
+    return node_registrator(overrides=overrides)
 
 
 def run(args: BenchOptions) -> dict:
