@@ -245,6 +245,15 @@ def node_registrator(device="cpu", overrides: list[str] = ()):
                        device=device)
 
 
+def voxel_override(spec: str) -> list[str]:
+    """``data.voxel_size`` set to the one the weights ``spec`` record (none when they
+    record none): a network is timed on the voxels it describes."""
+    from integer_ros.model.checkpoint import checkpoint_voxel_size
+
+    voxel = checkpoint_voxel_size(spec)
+    return [f"data.voxel_size={voxel}"] if voxel else []
+
+
 def bench_registrator(device="cpu", method: str = "learned", overrides: list[str] = ()):
     """A :class:`~integer_ros.registration.registrator.Registrator` with the bench network.
 

@@ -84,11 +84,11 @@ def _pipelined(reg, clouds, threads: int) -> tuple[float, list[float]]:
 
 def _registrator(weights: str, max_range: float):
     """The node's registrator at ``max_range``; each run sets its own torch threads."""
-    from integer_ros.bench.common import node_registrator
+    from integer_ros.bench.common import node_registrator, voxel_override
 
     overrides = [f"data.max_range={max_range}"]
     if weights:
-        overrides.append(f"model.checkpoint={weights}")
+        overrides += [f"model.checkpoint={weights}", *voxel_override(weights)]
     return node_registrator(overrides=overrides)
 
 

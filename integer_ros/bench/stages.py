@@ -43,6 +43,7 @@ from integer_ros.bench.common import (
     load_scans,
     resize,
     stats_ms,
+    voxel_override,
 )
 from integer_ros.bench.options import BenchOptions
 
@@ -145,7 +146,7 @@ def _networks(device: str, weights: tuple[str, ...], overrides: list[str]) -> di
         if path is None:
             raise BenchError(f"--weights '{spec}' names no checkpoint")
         model, meta = model_from_checkpoint(path, device)
-        reg, _ = bench_registrator(device, overrides=overrides)
+        reg, _ = bench_registrator(device, overrides=[*overrides, *voxel_override(spec)])
         reg.load_weights(path)
         nets[path.stem] = (model, meta["model_cfg"], str(path), reg)
     if len(nets) < len(weights):

@@ -25,7 +25,8 @@ def add_verbs(sub) -> None:
     p.add_argument("--pose-topic", default="/gt/pose")
     p.add_argument("--compare", metavar="M1,M2", default="",
                    help="score several methods on the same pairs, e.g. learned,fpfh,fpfh-ransac;"
-                        " learned@PATH adds a row for the weights in PATH; learned+yaw (or"
+                        " learned@PATH adds a row for the weights in PATH (or a bundled name), at the"
+                        " voxel size their checkpoint records; learned+yaw (or"
                         " learned+yaw@PATH) a row with yaw priors (registration.yaw_priors_deg,"
                         " 60..300 deg when unset)")
     p.add_argument("--live", action="store_true",

@@ -141,7 +141,8 @@ def score_checkpoints(checkpoints: dict[str, Path], bags: list[Path], max_pairs:
 
 
 def parse_methods(text: str) -> list[tuple[str, str | None, bool]]:
-    """``--compare`` entries: ``METHOD`` or ``learned@WEIGHTS`` (one row per weights file);
+    """``--compare`` entries: ``METHOD`` or ``learned@WEIGHTS`` (one row per weights file,
+    described at the voxel size it records: :func:`method_config`);
     ``learned+yaw`` (or ``learned+yaw@WEIGHTS``) is the learned row with the overlap
     checks: yaw priors and SC2-PCR runner-up poses (defaults where the config has none).
 
@@ -192,9 +193,13 @@ def method_config(cfg: RegistratorConfig, method: str, weights: str | None,
     if yaw and not reg.pose_alternatives:
         reg = dataclasses.replace(reg, pose_alternatives=DEFAULT_ALTERNATIVES)
     mcfg = dataclasses.replace(cfg, registration=reg)
-    if weights:
+    if weights:  # the row's weights describe at the voxel size they were trained at
+        from integer_ros.model.checkpoint import checkpoint_voxel_size
+
+        voxel = checkpoint_voxel_size(weights) or mcfg.data.voxel_size
         mcfg = dataclasses.replace(mcfg, model=dataclasses.replace(mcfg.model,
-                                                                   checkpoint=weights))
+                                                                   checkpoint=weights),
+                                   data=dataclasses.replace(mcfg.data, voxel_size=voxel))
     return mcfg
 
 

@@ -70,6 +70,16 @@ def resolve_checkpoint(spec: str) -> Path | None:
     return path
 
 
+def checkpoint_voxel_size(spec: str) -> float | None:
+    """The voxel edge (m) the weights ``spec`` (as :func:`resolve_checkpoint`) were
+    trained at, as their checkpoint records it; None without weights or record."""
+    path = resolve_checkpoint(spec)
+    if path is None:
+        return None
+    voxel = (load_checkpoint(path).get("extra") or {}).get("voxel_size")
+    return float(voxel) if voxel else None
+
+
 def _plain(value: Any, where: str) -> Any:
     """``value`` as types ``weights_only`` loading accepts (dataclasses and paths converted)."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):

@@ -133,6 +133,7 @@ class Registrator:
         self.model = None
         self.model_id = ""
         self.checkpoint_path: Path | None = None
+        self.weights_voxel_size: float | None = None  # the loaded checkpoint's, if recorded
         self.method = cfg.registration.method
         if self.method in LEARNED_METHODS:
             from integer_ros.model.checkpoint import resolve_checkpoint
@@ -166,12 +167,23 @@ class Registrator:
         """
         from integer_ros.model.checkpoint import checkpoint_id, model_from_checkpoint
 
-        model, _meta = model_from_checkpoint(path, self.device)  # raises, keeps the old one
+        model, meta = model_from_checkpoint(path, self.device)  # raises, keeps the old one
         new_id = checkpoint_id(path)
+        voxel = (meta.get("extra") or {}).get("voxel_size")
         with self._lock:
             self.model, self.model_id, self.checkpoint_path = model, new_id, Path(path)
+            self.weights_voxel_size = float(voxel) if voxel else None
             self.method = "auto" if self.cfg.registration.method == "auto" else "learned"
         return new_id
+
+    def voxel_warning(self) -> str | None:
+        """A sentence when the loaded weights were trained at another voxel edge than
+        ``data.voxel_size`` (their descriptors then degrade), else None."""
+        voxel, want = self.weights_voxel_size, self.cfg.data.voxel_size
+        if self.model is None or voxel is None or math.isclose(voxel, want, rel_tol=1e-6):
+            return None
+        return (f"the weights {self.model_id} were trained at {voxel:g} m voxels, "
+                f"data.voxel_size is {want:g} m: set data.voxel_size={voxel:g} for them")
 
     # ------------------------------------------------------------------ description
     def describe(self, points: np.ndarray) -> ScanFeatures:

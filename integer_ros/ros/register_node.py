@@ -214,6 +214,7 @@ class RegisterNode(LoopNode, Node):
             f"input QoS {n.qos}, queue {n.queue_size}; listening on "
             f"{self._input_topics()}; odometry of {n.base_frame or 'the sensor frame'} in "
             f"{n.odom_frame}; TF {self._tf_state()}")
+        self._warn_voxel()
 
     # ------------------------------------------------------------------ set-up helpers
     def _tf_message_type(self, switch: str):
@@ -668,9 +669,14 @@ class RegisterNode(LoopNode, Node):
         self._count("weights_reloads" if ok else "weights_reload_failures")
         if ok:  # one call site per severity: rclpy refuses mixing them on one line
             self.get_logger().info(f"reload_weights: {message}")
+            self._warn_voxel()
         else:
             self.get_logger().error(f"reload_weights: {message}")
         return ok, message
+
+    def _warn_voxel(self) -> None:
+        if (note := self.registrator.voxel_warning()) is not None:
+            self.get_logger().warning(note)
 
     # ------------------------------------------------------------------ diagnostics
     def _state(self, period: Counter) -> tuple[int, str]:

@@ -224,6 +224,10 @@ class DistillConfig:
     # the matching term compares a pair the student sees turned apart with the teacher's
     # upright one: one description for every heading. 0: both see the same voxels
     student_turn_deg: float = 0.0
+    # > 0: the student's voxel edge (m), other than the teacher's data.voxel_size; each
+    # student voxel learns the teacher's descriptor of the voxel its first point lies in,
+    # and the checkpoint records this edge as its voxel size. 0: the teacher's
+    student_voxel_size: float = 0.0
     # checkpoint the student starts from (its widths must be model.channels/tr_channels);
     # "": fresh weights of model.seed
     init: str = ""
@@ -232,6 +236,7 @@ class DistillConfig:
         _check(self.steps >= 0 and self.max_seconds >= 0,
                "distill: need steps >= 0, max_seconds >= 0")
         _check(0 <= self.student_turn_deg <= 180, "distill.student_turn_deg must be in [0, 180]")
+        _check(self.student_voxel_size >= 0, "distill.student_voxel_size must be >= 0")
         _check(self.max_gap >= 0, "distill.max_gap must be >= 0")
         _check(0 <= self.yaw_deg <= 180, "distill.yaw_deg must be in [0, 180]")
         _check(self.feature_weight >= 0 and self.relation_weight >= 0

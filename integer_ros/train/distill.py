@@ -16,7 +16,8 @@ term keeps their order, which is what nearest-neighbour matching reads. With
 ``student_turn_deg`` the student sees each scan turned again by its own yaw and
 voxelised anew; its voxel's point lies in one of the teacher's voxels, whose descriptor
 is its target (:func:`teacher_rows`), so the two scans the student matches are turned
-apart while the teacher's are not. The student's
+apart while the teacher's are not. With ``student_voxel_size`` the student voxelises the
+scans at its own edge and its voxels find their targets the same way. The student's
 widths are ``model.channels`` / ``model.tr_channels`` of the config; the teacher's come
 from its checkpoint. Every step's randomness is a function of (seed, step), so a killed
 run resumed with ``--resume`` draws what an uninterrupted one drew.
@@ -119,6 +120,11 @@ def teacher_rows(cloud: np.ndarray, point_index: np.ndarray, voxel_size: float) 
     return voxelize(cloud, voxel_size)[2][point_index]
 
 
+def student_voxel(cfg: TrainConfig) -> float:
+    """The student's voxel edge: ``distill.student_voxel_size``, else ``data.voxel_size``."""
+    return cfg.distill.student_voxel_size or cfg.data.voxel_size
+
+
 def _rows(n: int, k: int, rng: np.random.Generator) -> torch.Tensor:
     return torch.as_tensor(rng.choice(n, min(n, k), replace=False))
 
@@ -178,12 +184,12 @@ class DistillStep(Optimised):
         batch = from_points(clouds, c.data.voxel_size, self.device, self.model.in_channels)
         with torch.no_grad():
             teacher = [f for _, f in forward_voxels(self.teacher, batch)]
-        seen = batch
-        if c.distill.student_turn_deg > 0:  # the student's own turn of each scan
-            limit = c.distill.student_turn_deg
+        seen, voxel = batch, student_voxel(c)
+        if c.distill.student_turn_deg > 0 or voxel != c.data.voxel_size:
+            limit = c.distill.student_turn_deg  # the student's own turn of each scan
             turned = [cl @ yaw_rotation(math.radians(rng.uniform(-limit, limit))).T.astype(
-                np.float32) for cl in clouds]
-            seen = from_points(turned, c.data.voxel_size, self.device, self.model.in_channels)
+                np.float32) for cl in clouds] if limit > 0 else clouds
+            seen = from_points(turned, voxel, self.device, self.model.in_channels)
             teacher = [t[torch.as_tensor(teacher_rows(cl, idx, c.data.voxel_size),
                                          device=self.device)]
                        for t, cl, idx in zip(teacher, clouds, seen.point_index)]
@@ -205,7 +211,7 @@ def _save(path: Path, stepper: DistillStep, cfg: TrainConfig, teacher_meta: dict
 
     extra = {"role": "distilled", "teacher": teacher_meta["id"],
              "sources": list(cfg.frames.sources), "seed": cfg.seed,
-             "voxel_size": cfg.data.voxel_size}
+             "voxel_size": student_voxel(cfg), "teacher_voxel_size": cfg.data.voxel_size}
     state = stepper.optimizer.state_dict() if optimizer else None
     return save_checkpoint(path, stepper.model, cfg.model, to_dict(cfg), extra, state, step)
 

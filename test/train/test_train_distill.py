@@ -233,3 +233,70 @@ def test_a_turned_student_learns_the_upright_teacher(tmp_path, sequence, teacher
     with pytest.raises(CheckpointError, match="does not exist"):
         distill(_config(tmp_path, sequence, teacher, "distill.steps=1",
                         f"distill.init={tmp_path / 'none.pt'}"), tmp_path / "missing")
+
+
+def test_teacher_rows_map_coarser_student_voxels_to_the_teachers():
+    from integer_ros.model.sparse.tensor import from_points
+    from integer_ros.registration.preprocess import voxelize
+    from integer_ros.train.distill import teacher_rows
+
+    rng = np.random.default_rng(1)
+    cloud = np.c_[rng.uniform(-20, 20, (4000, 2)), rng.uniform(-2, 3, 4000)].astype(np.float32)
+    coords = voxelize(cloud, 0.3)[0]
+    coarse = from_points([cloud], 0.5)
+    rows = teacher_rows(cloud, coarse.point_index[0], 0.3)
+    assert len(rows) == len(coarse.keypoints[0]) < len(coords)
+    # each coarse voxel's row is the fine voxel that holds its representative point
+    np.testing.assert_array_equal(coords[rows], np.floor(cloud[coarse.point_index[0]] / 0.3))
+    assert np.array_equal(coarse.keypoints[0], cloud[coarse.point_index[0]])
+
+
+def test_a_student_at_its_own_voxel_size_learns_the_teacher_and_records_it(
+        tmp_path, sequence, teacher, one_torch_thread):
+    """With distill.student_voxel_size the student sees 0.5 m voxels and learns the 0.3 m
+    teacher's descriptor of the voxel each of its points lies in; its checkpoint records
+    0.5, and a Registrator at another data.voxel_size says so."""
+    from integer_ros.config import RegistratorConfig, from_dict
+    from integer_ros.io.kitti import open_sequence
+    from integer_ros.model.backbone import extract_features
+    from integer_ros.model.checkpoint import model_from_checkpoint
+    from integer_ros.model.sparse.tensor import from_points
+    from integer_ros.registration.registrator import Registrator
+    from integer_ros.train.distill import distill, teacher_rows
+
+    coarse = "distill.student_voxel_size=0.5"
+    start = distill(_config(tmp_path, sequence, teacher, "distill.steps=0", coarse),
+                    tmp_path / "zero")
+    result = distill(_config(tmp_path, sequence, teacher, "distill.steps=40",
+                             "distill.optim.lr=0.01", f"distill.init={start.student}", coarse),
+                     tmp_path / "run")
+    points = open_sequence(sequence).read(3).points.astype(np.float32)
+    rows = teacher_rows(points, from_points([points], 0.5).point_index[0], 0.3)
+    target = extract_features(model_from_checkpoint(teacher)[0], points, 0.3)[1][rows]
+
+    def cosine(path):
+        return float((extract_features(model_from_checkpoint(path)[0], points, 0.5)[1]
+                      * target).sum(1).mean())
+
+    before, after = cosine(start.student), cosine(result.student)
+    assert after > before + 0.15, (before, after)
+    extra = model_from_checkpoint(result.student)[1]["extra"]
+    assert (extra["voxel_size"], extra["teacher_voxel_size"]) == (0.5, 0.3)
+
+    def registrator(voxel):
+        return Registrator(from_dict(RegistratorConfig, {
+            "model": {"checkpoint": str(result.student)}, "data": {"voxel_size": voxel}}))
+
+    assert registrator(0.5).voxel_warning() is None
+    # an evaluation row or a bench network of these weights describes at their 0.5 m
+    from integer_ros.bench.common import voxel_override
+    from integer_ros.evaluation.replay import method_config
+
+    assert method_config(RegistratorConfig(), "learned", str(result.student),
+                         False).data.voxel_size == 0.5
+    assert method_config(RegistratorConfig(), "learned", None, False).data.voxel_size == 0.3
+    assert voxel_override(str(result.student)) == ["data.voxel_size=0.5"]
+    note = registrator(0.3).voxel_warning()
+    assert note is not None and "0.5 m" in note and "data.voxel_size=0.5" in note
+    with pytest.raises(ConfigError, match="student_voxel_size"):
+        _config(tmp_path, sequence, teacher, "distill.student_voxel_size=-1")
