@@ -5,17 +5,17 @@
 /**:   # every node it is given to, namespaced or not (ros2 launch ... namespace:=front)
   ros__parameters:
     data:
-      voxel_size: 0.3
+      voxel_size: 0.4           # the coarse network's grid: set the one your checkpoint was trained at
       min_range: 2.0
       max_range: 40.0           # the node's crop; the CLI's pairs up to 50 m apart take 100 (integer_ros/config.py)
       max_points: 400000
       deskew: false             # constant-velocity motion compensation (per-point times)
     model:
-      checkpoint: tiny          # the node's network (integer_ros/config.py); widths come from the checkpoint
+      checkpoint: coarse        # the node's network (integer_ros/config.py); widths come from the checkpoint
       device: cpu
       num_threads: 1            # per stage: node.pipeline runs two (integer_ros/config.py)
     matching:
-      num_samples: 2000         # the CLI's pairs 5-50 m apart take 5000 (integer_ros/config.py)
+      num_samples: 1500         # the CLI's pairs 5-50 m apart take 5000 (integer_ros/config.py)
       mode: one_way
       topk: 2
     sc2pcr:
@@ -55,7 +55,7 @@
       yaw_switch_margin: 0.05
       overlap_height: 0.7
       pose_alternatives: 0
-      auto_min_inliers: 40     # method auto: FPFH also runs below this many inliers,
+      auto_min_inliers: 30     # method auto: FPFH also runs below this many inliers,
       auto_min_overlap: 0.4    # or below this above-ground overlap (or not converged)
       auto_switch_margin: 0.02 # FPFH's pose needs this much more overlap to replace it
     node:

@@ -51,7 +51,8 @@ def test_a_section_given_in_part_keeps_the_schemas_own_defaults(tmp_path):
     assert (cfg.matching.num_samples, cfg.matching.topk) == (node.matching.num_samples, 1)
     path = tmp_path / "p.yaml"
     path.write_text("register:\n  ros__parameters:\n    model:\n      num_threads: 2\n")
-    assert load_config(RegisterNodeConfig, path, node_name="register").model.checkpoint == "tiny"
+    loaded = load_config(RegisterNodeConfig, path, node_name="register")
+    assert (loaded.model.checkpoint, loaded.data.voxel_size) == ("coarse", 0.4)
     # the registrator's own schema keeps its own defaults
     assert load_config(RegistratorConfig, overrides=["data.min_range=1"]).data.max_range == 100.0
 
@@ -69,8 +70,11 @@ def test_the_cli_takes_the_registrators_defaults_and_the_nodes_from_register_yam
     assert cli.model.num_threads == 2
     node_file = Path(__file__).resolve().parents[1] / "config" / "register.yaml"
     node = registrator_config(node_file, [])
-    assert (node.model.checkpoint, node.data.max_range, node.matching.num_samples) == (
-        "tiny", RegisterNodeConfig().data.max_range, RegisterNodeConfig().matching.num_samples)
+    want = RegisterNodeConfig()
+    assert (node.model.checkpoint, node.data.voxel_size, node.data.max_range,
+            node.matching.num_samples, node.registration.auto_min_inliers) == (
+        "coarse", want.data.voxel_size, want.data.max_range, want.matching.num_samples,
+        want.registration.auto_min_inliers)
 
 
 def test_unknown_key_is_an_error_naming_the_section():

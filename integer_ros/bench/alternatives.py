@@ -6,8 +6,8 @@ Methods (all through :class:`~integer_ros.registration.registrator.Registrator`,
   fpfh+ransac     FPFH + Open3D's feature RANSAC (100k iterations, the reference baseline)
   fpfh+sc2pcr     FPFH + SC2-PCR
   learned+sc2pcr  the student network (shipped weights, else random: see ``weights``)
-  register node   the register node's registrator (``RegisterNodeConfig``: the tiny
-                  student, 2000 samples, the 40 m crop, ``auto``) at its own torch thread
+  register node   the register node's registrator (``RegisterNodeConfig``: the coarse
+                  student, 1500 samples, the 40 m crop, ``auto``) at its own torch thread
                   count (``model.num_threads``, one per stage); the bench's is restored
 
 Pairs 5-10 m apart: real KITTI frames ``REAL_GAP`` apart (~0.75 m per frame, no ground
