@@ -200,32 +200,43 @@ def test_teacher_rows_find_the_voxel_each_turned_point_lies_in():
     np.testing.assert_array_equal(coords[rows], np.floor(cloud[seen.point_index[0]] / 0.3))
 
 
-def test_a_turned_student_learns_the_upright_teacher(tmp_path, sequence, teacher,
-                                                     one_torch_thread):
-    """With student_turn_deg the student, started from given weights, gets closer to the
-    teacher's descriptors of the same points seen upright while it sees them turned."""
-    from integer_ros.geometry import yaw_rotation
+def _distilled_gain(tmp_path, sequence, teacher, view, voxel: float, *settings: str):
+    """A student started from its 0-step weights and distilled 40 steps under
+    ``settings``: the mean cosine, before and after, of its descriptors of ``view(points)``
+    at ``voxel`` with the teacher's (0.3 m) of the voxel each of its points lies in."""
     from integer_ros.io.kitti import open_sequence
     from integer_ros.model.backbone import extract_features
     from integer_ros.model.checkpoint import model_from_checkpoint
     from integer_ros.model.sparse.tensor import from_points
     from integer_ros.train.distill import distill, teacher_rows
 
-    turned = ("distill.student_turn_deg=180.0", "distill.yaw_deg=0.0")
-    start = distill(_config(tmp_path, sequence, teacher, "distill.steps=0"), tmp_path / "zero")
+    start = distill(_config(tmp_path, sequence, teacher, "distill.steps=0", *settings),
+                    tmp_path / "zero")
     result = distill(_config(tmp_path, sequence, teacher, "distill.steps=40",
-                             "distill.optim.lr=0.01", f"distill.init={start.student}", *turned),
-                     tmp_path / "run")
+                             "distill.optim.lr=0.01", f"distill.init={start.student}",
+                             *settings), tmp_path / "run")
     points = open_sequence(sequence).read(3).points.astype(np.float32)
-    view = points @ yaw_rotation(np.radians(120.0)).T.astype(np.float32)
-    rows = teacher_rows(points, from_points([view], 0.3).point_index[0], 0.3)
+    seen = view(points)
+    rows = teacher_rows(points, from_points([seen], voxel).point_index[0], 0.3)
     target = extract_features(model_from_checkpoint(teacher)[0], points, 0.3)[1][rows]
 
     def cosine(path):
-        return float((extract_features(model_from_checkpoint(path)[0], view, 0.3)[1]
+        return float((extract_features(model_from_checkpoint(path)[0], seen, voxel)[1]
                       * target).sum(1).mean())
 
-    before, after = cosine(start.student), cosine(result.student)
+    return cosine(start.student), cosine(result.student), result
+
+
+def test_a_turned_student_learns_the_upright_teacher(tmp_path, sequence, teacher,
+                                                     one_torch_thread):
+    """With student_turn_deg the student, started from given weights, gets closer to the
+    teacher's descriptors of the same points seen upright while it sees them turned."""
+    from integer_ros.geometry import yaw_rotation
+    from integer_ros.train.distill import distill
+
+    turn = yaw_rotation(np.radians(120.0)).T.astype(np.float32)
+    before, after, _ = _distilled_gain(tmp_path, sequence, teacher, lambda p: p @ turn, 0.3,
+                                       "distill.student_turn_deg=180.0", "distill.yaw_deg=0.0")
     assert after > before + 0.15, (before, after)
     with pytest.raises(ConfigError, match="widths"):
         distill(_config(tmp_path, sequence, teacher, "distill.steps=1",
@@ -257,28 +268,11 @@ def test_a_student_at_its_own_voxel_size_learns_the_teacher_and_records_it(
     teacher's descriptor of the voxel each of its points lies in; its checkpoint records
     0.5, and a Registrator at another data.voxel_size says so."""
     from integer_ros.config import RegistratorConfig, from_dict
-    from integer_ros.io.kitti import open_sequence
-    from integer_ros.model.backbone import extract_features
     from integer_ros.model.checkpoint import model_from_checkpoint
-    from integer_ros.model.sparse.tensor import from_points
     from integer_ros.registration.registrator import Registrator
-    from integer_ros.train.distill import distill, teacher_rows
 
-    coarse = "distill.student_voxel_size=0.5"
-    start = distill(_config(tmp_path, sequence, teacher, "distill.steps=0", coarse),
-                    tmp_path / "zero")
-    result = distill(_config(tmp_path, sequence, teacher, "distill.steps=40",
-                             "distill.optim.lr=0.01", f"distill.init={start.student}", coarse),
-                     tmp_path / "run")
-    points = open_sequence(sequence).read(3).points.astype(np.float32)
-    rows = teacher_rows(points, from_points([points], 0.5).point_index[0], 0.3)
-    target = extract_features(model_from_checkpoint(teacher)[0], points, 0.3)[1][rows]
-
-    def cosine(path):
-        return float((extract_features(model_from_checkpoint(path)[0], points, 0.5)[1]
-                      * target).sum(1).mean())
-
-    before, after = cosine(start.student), cosine(result.student)
+    before, after, result = _distilled_gain(tmp_path, sequence, teacher, lambda p: p, 0.5,
+                                            "distill.student_voxel_size=0.5")
     assert after > before + 0.15, (before, after)
     extra = model_from_checkpoint(result.student)[1]["extra"]
     assert (extra["voxel_size"], extra["teacher_voxel_size"]) == (0.5, 0.3)
