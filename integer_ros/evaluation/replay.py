@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from integer_ros.config import RegistratorConfig, to_dict
-from integer_ros.errors import BagError, ConfigError
+from integer_ros.errors import BagError, CheckpointError, ConfigError
 from integer_ros.evaluation.metrics import (
     DEFAULT_EDGES,
     PairOutcome,
@@ -196,7 +196,10 @@ def method_config(cfg: RegistratorConfig, method: str, weights: str | None,
     if weights:  # the row's weights describe at the voxel size they were trained at
         from integer_ros.model.checkpoint import checkpoint_voxel_size
 
-        voxel = checkpoint_voxel_size(weights) or mcfg.data.voxel_size
+        try:
+            voxel = checkpoint_voxel_size(weights) or mcfg.data.voxel_size
+        except CheckpointError:  # the row's Registrator says so when it loads them
+            voxel = mcfg.data.voxel_size
         mcfg = dataclasses.replace(mcfg, model=dataclasses.replace(mcfg.model,
                                                                    checkpoint=weights),
                                    data=dataclasses.replace(mcfg.data, voxel_size=voxel))
