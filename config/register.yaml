@@ -5,13 +5,13 @@
 /**:   # every node it is given to, namespaced or not (ros2 launch ... namespace:=front)
   ros__parameters:
     data:
-      voxel_size: 0.4           # the coarse network's grid: set the one your checkpoint was trained at
+      voxel_size: 0.5           # the coarse50 network's grid: set the one your checkpoint was trained at
       min_range: 2.0
       max_range: 40.0           # the node's crop; the CLI's pairs up to 50 m apart take 100 (integer_ros/config.py)
       max_points: 400000
       deskew: false             # constant-velocity motion compensation (per-point times)
     model:
-      checkpoint: coarse        # the node's network (integer_ros/config.py); widths come from the checkpoint
+      checkpoint: coarse50      # the node's network (integer_ros/config.py); widths come from the checkpoint
       device: cpu
       num_threads: 1            # per stage: node.pipeline runs two (integer_ros/config.py)
     matching:

@@ -47,8 +47,9 @@ class WeightsConfig:
     """
 
     # "default": the bundled weights; "narrow": the bundled distilled student (faster);
-    # "tiny": a student distilled to a quarter of the parameters; "coarse": the tiny
-    # widths distilled onto 0.4 m voxels (the register node's; set data.voxel_size: 0.4);
+    # "tiny": a student distilled to a quarter of the parameters; "coarse", "coarse50": the
+    # tiny widths distilled onto 0.4 and 0.5 m voxels (coarse50 is the register node's;
+    # set data.voxel_size to the weights' edge);
     # "turned": the narrow student that describes a scan alike at any heading (sensors that
     # turn: hand-held, small robots; it loses far car pairs, docs/RESULTS.md);
     # "" or "none": no weights (learned -> FPFH fallback); otherwise a path to a checkpoint
@@ -227,7 +228,7 @@ def from_dict(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
     data = dict(data)
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         # a section given in part keeps the rest of this schema's own default for it (the
-        # register node's model is the coarse student's, not WeightsConfig's)
+        # register node's model is the coarse50 student's, not WeightsConfig's)
         if isinstance(data.get(f.name), Mapping) and f.default_factory is not dataclasses.MISSING:
             default = f.default_factory()
             if dataclasses.is_dataclass(default):
@@ -475,30 +476,30 @@ class RegisterNodeSection:
 class RegisterNodeConfig(RegistratorConfig):
     """Everything the register node reads: the registration config plus ``node.*``."""
 
-    # The coarse student: the tiny student's widths (a quarter of the shipped network's
-    # parameters) distilled from the shipped weights onto 0.4 m voxels, so a KITTI scan
-    # has ~0.7x the voxels. On 306 consecutive validation pairs at the node's settings it
-    # registers all (RTE 7.6 cm, as the tiny student at 0.3 m and 2000 samples), on 354
-    # pairs 5-50 m apart mRR 72.6 against the tiny student's 68.3; in the node at 10 Hz
-    # it answers every scan where the tiny student dropped a quarter (docs/RESULTS.md,
+    # The coarse50 student: the tiny student's widths (a quarter of the shipped network's
+    # parameters) distilled from the shipped weights onto 0.5 m voxels, so a KITTI scan
+    # has half the voxels. On 306 consecutive validation pairs at the node's settings it
+    # registers all (RTE 7.7 cm; the tiny student at 0.3 m and 2000 samples 7.6), on 354
+    # pairs 5-50 m apart mRR 72.7 against the tiny student's 68.3; in the node at 10 Hz
+    # it answers every scan of 1000 where the tiny student dropped a fifth (docs/RESULTS.md,
     # "The register node at 10 Hz"). Another checkpoint needs its own data.voxel_size.
     # One torch thread per stage, and node.pipeline on: the next scan is described while
     # this one registers, so two cores work without two torch threads in one stage (on 2
     # cores those starve the executor's callback threads: in the live-eval test, FPFH
     # path, the DDS-to-callback overhead reached a median of 131 ms, p95 up to 507, at 2
     # against ~5 at 1).
-    model: WeightsConfig = field(default_factory=lambda: WeightsConfig(checkpoint="coarse",
+    model: WeightsConfig = field(default_factory=lambda: WeightsConfig(checkpoint="coarse50",
                                                                        num_threads=1))
     # Returns beyond 40 m are cropped: 80 % of a real KITTI scan's voxels are left and
     # consecutive scans register as reliably (306 validation pairs 0-4 m apart, tiny
     # student: RR 100 % both, RRE 0.16 deg against 0.17, RTE 7.6 cm against 6.6); the CLI keeps 100 m for
     # pairs up to 50 m apart
-    data: DataConfig = field(default_factory=lambda: DataConfig(voxel_size=0.4,
+    data: DataConfig = field(default_factory=lambda: DataConfig(voxel_size=0.5,
                                                                 max_range=40.0))
     # 1500 samples, not the CLI's 5000 (the paper's protocol for pairs 5-50 m apart):
     # scans 0-4 m apart register as reliably (306 pairs of the validation drives 06 + 07,
-    # coarse student: RR 100 % at 1500 and 2000, RTE 7.6 cm against 6.9; 1000: 8.1), and
-    # registering takes ~55 ms in the node instead of ~88 at 2000
+    # coarse student at 0.4 m: RR 100 % at 1500 and 2000, RTE 7.6 cm against 6.9; 1000:
+    # 8.1), and registering takes ~55 ms in the node instead of ~88 at 2000
     matching: MatchingConfig = field(default_factory=lambda: MatchingConfig(num_samples=1500))
     # auto's inlier bar scaled with the samples (100 of 5000 -> 30 of 1500: the same
     # inlier ratio).  At 100 a scan 4-8 scans behind its target (a replay at 10 Hz that

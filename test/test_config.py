@@ -52,7 +52,7 @@ def test_a_section_given_in_part_keeps_the_schemas_own_defaults(tmp_path):
     path = tmp_path / "p.yaml"
     path.write_text("register:\n  ros__parameters:\n    model:\n      num_threads: 2\n")
     loaded = load_config(RegisterNodeConfig, path, node_name="register")
-    assert (loaded.model.checkpoint, loaded.data.voxel_size) == ("coarse", 0.4)
+    assert (loaded.model.checkpoint, loaded.data.voxel_size) == ("coarse50", 0.5)
     # the registrator's own schema keeps its own defaults
     assert load_config(RegistratorConfig, overrides=["data.min_range=1"]).data.max_range == 100.0
 
@@ -73,7 +73,7 @@ def test_the_cli_takes_the_registrators_defaults_and_the_nodes_from_register_yam
     want = RegisterNodeConfig()
     assert (node.model.checkpoint, node.data.voxel_size, node.data.max_range,
             node.matching.num_samples, node.registration.auto_min_inliers) == (
-        "coarse", want.data.voxel_size, want.data.max_range, want.matching.num_samples,
+        "coarse50", want.data.voxel_size, want.data.max_range, want.matching.num_samples,
         want.registration.auto_min_inliers)
 
 

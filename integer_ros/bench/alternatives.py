@@ -6,7 +6,7 @@ Methods (all through :class:`~integer_ros.registration.registrator.Registrator`,
   fpfh+ransac     FPFH + Open3D's feature RANSAC (100k iterations, the reference baseline)
   fpfh+sc2pcr     FPFH + SC2-PCR
   learned+sc2pcr  the student network (shipped weights, else random: see ``weights``)
-  register node   the register node's registrator (``RegisterNodeConfig``: the coarse
+  register node   the register node's registrator (``RegisterNodeConfig``: the coarse50
                   student, 1500 samples, the 40 m crop, ``auto``) at its own torch thread
                   count (``model.num_threads``, one per stage); the bench's is restored
 

@@ -33,7 +33,8 @@ BUNDLED = {"default": "student_kitti.pt",  # the KITTI recipe's student
            "narrow": "student_kitti_narrow.pt",  # distilled from it, half the parameters
            "turned": "student_kitti_turned.pt",  # narrow, taught one description per heading
            "tiny": "student_kitti_tiny.pt",  # distilled too, a quarter of the parameters
-           "coarse": "student_kitti_coarse.pt"}  # tiny's widths at 0.4 m voxels
+           "coarse": "student_kitti_coarse.pt",  # tiny's widths at 0.4 m voxels
+           "coarse50": "student_kitti_coarse50.pt"}  # at 0.5 m: the register node's
 
 
 def default_checkpoint_path() -> Path:

@@ -146,7 +146,7 @@ def test_alternatives_section_compares_methods_on_pairs_with_ground_truth(tmp_pa
     assert rows["fpfh+sc2pcr"]["cpu"]["method_used"] == "fpfh+sc2pcr" and "x learned" in text
     assert rows["fpfh+ransac"]["cpu"]["method_used"] == "fpfh-ransac"
     node = rows["register node"]["cpu"]
-    assert node["weights"] == "coarse" and node["method_used"].startswith(("learned", "fpfh"))
+    assert node["weights"] == "coarse50" and node["method_used"].startswith(("learned", "fpfh"))
     assert node["torch_threads"] == 1 and res["node_threads"] == 1  # model.num_threads
     import torch
 
@@ -193,7 +193,7 @@ def test_pipeline_section_runs_the_nodes_loop_three_ways(tmp_path, capsys):
         assert r["ms_per_scan"] > 0 and len(r["ms_per_scan_runs"]) == 1
         # every scan of the run has a latency: the pipelined one registers all of them too
         assert r["latency"]["runs"] == 6 and positive(r["latency"])
-    assert res["weights"] == "coarse" and res["scans_per_run"] == 6
+    assert res["weights"] == "coarse50" and res["scans_per_run"] == 6
     assert "pipelined" in text and "vs 1 thread" in text
 
 

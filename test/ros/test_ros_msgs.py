@@ -86,7 +86,7 @@ def test_params_file_gives_the_same_config_as_the_cli(ros_node, tmp_path):
                              ["node.keyframe_distance=2", "sc2pcr.k1=40"], node_name="register")
     assert cfg == expected
     assert node.get_parameter("node.keyframe_distance").value == 2.0  # int accepted for float
-    assert node.get_parameter("model.checkpoint").value == "coarse"  # the node's network
+    assert node.get_parameter("model.checkpoint").value == "coarse50"  # the node's network
     d = node.describe_parameter("registration.method")
     assert d.read_only and "fpfh" in d.additional_constraints and d.description
     ok = node.set_parameters([rclpy.parameter.Parameter("sc2pcr.k1", value=3)])[0]
