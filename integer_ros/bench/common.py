@@ -245,12 +245,9 @@ def node_registrator(device="cpu", overrides: list[str] = ()):
                        device=device)
 
 
-def voxel_override(spec: str) -> list[str]:
-    """``data.voxel_size`` set to the one the weights ``spec`` record (none when they
-    record none): a network is timed on the voxels it describes."""
-    from integer_ros.model.checkpoint import checkpoint_voxel_size
-
-    voxel = checkpoint_voxel_size(spec)
+def voxel_override(voxel: float | None) -> list[str]:
+    """``data.voxel_size`` set to the edge a network's checkpoint records (nothing when it
+    records none): a network is timed on the voxels it describes."""
     return [f"data.voxel_size={voxel}"] if voxel else []
 
 

@@ -85,10 +85,11 @@ def _pipelined(reg, clouds, threads: int) -> tuple[float, list[float]]:
 def _registrator(weights: str, max_range: float):
     """The node's registrator at ``max_range``; each run sets its own torch threads."""
     from integer_ros.bench.common import node_registrator, voxel_override
+    from integer_ros.model.checkpoint import checkpoint_voxel_size
 
     overrides = [f"data.max_range={max_range}"]
     if weights:
-        overrides += [f"model.checkpoint={weights}", *voxel_override(weights)]
+        overrides += [f"model.checkpoint={weights}", *voxel_override(checkpoint_voxel_size(weights))]
     return node_registrator(overrides=overrides)
 
 

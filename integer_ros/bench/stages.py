@@ -138,7 +138,11 @@ def _networks(device: str, weights: tuple[str, ...], overrides: list[str]) -> di
     if not weights:
         model, mcfg, path = bench_model(device)
         return {"": (model, mcfg, path, bench_registrator(device, overrides=overrides)[0])}
-    from integer_ros.model.checkpoint import model_from_checkpoint, resolve_checkpoint
+    from integer_ros.model.checkpoint import (
+        model_from_checkpoint,
+        recorded_voxel_size,
+        resolve_checkpoint,
+    )
 
     nets = {}
     for spec in weights:
@@ -146,7 +150,8 @@ def _networks(device: str, weights: tuple[str, ...], overrides: list[str]) -> di
         if path is None:
             raise BenchError(f"--weights '{spec}' names no checkpoint")
         model, meta = model_from_checkpoint(path, device)
-        reg, _ = bench_registrator(device, overrides=[*overrides, *voxel_override(spec)])
+        voxel = recorded_voxel_size(meta)  # the network is timed on its own grid
+        reg, _ = bench_registrator(device, overrides=[*overrides, *voxel_override(voxel)])
         reg.load_weights(path)
         nets[path.stem] = (model, meta["model_cfg"], str(path), reg)
     if len(nets) < len(weights):

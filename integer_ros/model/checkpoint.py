@@ -72,14 +72,18 @@ def resolve_checkpoint(spec: str) -> Path | None:
     return path
 
 
+def recorded_voxel_size(state: Mapping[str, Any]) -> float | None:
+    """The voxel edge (m) a loaded checkpoint (or :func:`model_from_checkpoint`'s meta)
+    records in ``extra.voxel_size``; None where it records none."""
+    voxel = (state.get("extra") or {}).get("voxel_size")
+    return float(voxel) if voxel else None
+
+
 def checkpoint_voxel_size(spec: str) -> float | None:
     """The voxel edge (m) the weights ``spec`` (as :func:`resolve_checkpoint`) were
     trained at, as their checkpoint records it; None without weights or record."""
     path = resolve_checkpoint(spec)
-    if path is None:
-        return None
-    voxel = (load_checkpoint(path).get("extra") or {}).get("voxel_size")
-    return float(voxel) if voxel else None
+    return None if path is None else recorded_voxel_size(load_checkpoint(path))
 
 
 def _plain(value: Any, where: str) -> Any:

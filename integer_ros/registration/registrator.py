@@ -165,14 +165,17 @@ class Registrator:
         Returns:
             the new model id. Raises CheckpointError when the file is refused.
         """
-        from integer_ros.model.checkpoint import checkpoint_id, model_from_checkpoint
+        from integer_ros.model.checkpoint import (
+            checkpoint_id,
+            model_from_checkpoint,
+            recorded_voxel_size,
+        )
 
         model, meta = model_from_checkpoint(path, self.device)  # raises, keeps the old one
         new_id = checkpoint_id(path)
-        voxel = (meta.get("extra") or {}).get("voxel_size")
         with self._lock:
             self.model, self.model_id, self.checkpoint_path = model, new_id, Path(path)
-            self.weights_voxel_size = float(voxel) if voxel else None
+            self.weights_voxel_size = recorded_voxel_size(meta)
             self.method = "auto" if self.cfg.registration.method == "auto" else "learned"
         return new_id
 

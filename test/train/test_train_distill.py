@@ -285,11 +285,12 @@ def test_a_student_at_its_own_voxel_size_learns_the_teacher_and_records_it(
     # an evaluation row or a bench network of these weights describes at their 0.5 m
     from integer_ros.bench.common import voxel_override
     from integer_ros.evaluation.replay import method_config
+    from integer_ros.model.checkpoint import checkpoint_voxel_size
 
     assert method_config(RegistratorConfig(), "learned", str(result.student),
                          False).data.voxel_size == 0.5
     assert method_config(RegistratorConfig(), "learned", None, False).data.voxel_size == 0.3
-    assert voxel_override(str(result.student)) == ["data.voxel_size=0.5"]
+    assert voxel_override(checkpoint_voxel_size(str(result.student))) == ["data.voxel_size=0.5"]
     note = registrator(0.3).voxel_warning()
     assert note is not None and "0.5 m" in note and "data.voxel_size=0.5" in note
     with pytest.raises(ConfigError, match="student_voxel_size"):
