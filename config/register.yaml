@@ -14,6 +14,7 @@
       checkpoint: coarse50      # the node's network (integer_ros/config.py); widths come from the checkpoint
       device: cpu
       num_threads: 1            # per stage: node.pipeline runs two (integer_ros/config.py)
+      parallel_pair: true       # pair mode: the two scans described at once, one core each
     matching:
       num_samples: 1500         # the CLI's pairs 5-50 m apart take 5000 (integer_ros/config.py)
       mode: one_way

@@ -57,6 +57,10 @@ class WeightsConfig:
     checkpoint: str = "default"
     device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto" (cuda when present)
     num_threads: int = 0  # torch intra-op threads; 0 leaves torch's default
+    # register() of two raw scans at one torch thread (num_threads: 1, the register
+    # node's) on the CPU: the target is described on a second thread while the source
+    # is, one core each (pairs ~1.3x faster on 2 cores, docs/RESULTS.md); false: in turn
+    parallel_pair: bool = True
 
 
 @dataclass

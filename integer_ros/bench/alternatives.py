@@ -8,7 +8,9 @@ Methods (all through :class:`~integer_ros.registration.registrator.Registrator`,
   learned+sc2pcr  the student network (shipped weights, else random: see ``weights``)
   register node   the register node's registrator (``RegisterNodeConfig``: the coarse50
                   student, 1500 samples, the 40 m crop, ``auto``) at its own torch thread
-                  count (``model.num_threads``, one per stage); the bench's is restored
+                  count (``model.num_threads``, one per stage; the pair's two scans
+                  described at once, ``model.parallel_pair``); the bench's is restored
+  node, in turn   the same with ``model.parallel_pair: false``: the scans one after the other
 
 Pairs 5-10 m apart: real KITTI frames ``REAL_GAP`` apart (~0.75 m per frame, no ground
 truth, so no success column), or simulated pairs picked by
@@ -43,6 +45,8 @@ from integer_ros.bench.options import BenchOptions
 
 METHODS = ("fpfh-ransac", "fpfh", "learned")  # rows named as evaluate --compare names them
 NODE_ROW = "register node"
+NODE_IN_TURN = "node, in turn"  # model.parallel_pair off: the baseline of the row above
+NODE_ROWS = {NODE_ROW: [], NODE_IN_TURN: ["model.parallel_pair=false"]}
 REAL_GAP = 8  # ~6 m between real KITTI frames
 SIM_STRIDE = 8  # simulated pairs start every 8th frame (~8 m): distinct places
 
@@ -74,8 +78,8 @@ def bench_method(method: str, device: str, clouds, picks, repeats: int) -> dict:
     from integer_ros.evaluation.metrics import score_pair
 
     saved = torch.get_num_threads()  # the node's registrator sets its own: restored after
-    if method == NODE_ROW:
-        reg = node_registrator(device)
+    if method in NODE_ROWS:
+        reg = node_registrator(device, NODE_ROWS[method])
         weights = reg.cfg.model.checkpoint
     else:
         reg, weights = bench_registrator(device, method)
@@ -109,7 +113,7 @@ def run(args: BenchOptions) -> dict:
     clouds, picks, scans = pick_pairs(args.scan_source, getattr(args, "pairs", 3), args.points)
     devs = devices()
     rows = []
-    for method in (*METHODS, NODE_ROW):
+    for method in (*METHODS, *NODE_ROWS):
         # FPFH and Open3D's RANSAC run on the CPU whatever the torch device
         row_devs = devs if method != "fpfh-ransac" else ["cpu"]
         rows.append({"method": ROW_NAMES.get(method, method),
@@ -129,6 +133,8 @@ def run(args: BenchOptions) -> dict:
             "weights": learned["cpu"]["weights"], "node_weights": node["cpu"]["weights"],
             "node_threads": node["cpu"]["torch_threads"],
             "ransac_over_node": ransac["cpu"]["median_ms"] / node["cpu"]["median_ms"],
+            "ransac_over_node_in_turn": (ransac["cpu"]["median_ms"]
+                                         / named[NODE_IN_TURN]["cpu"]["median_ms"]),
             "points_mean": float(np.mean([len(c) for c in clouds.values()]))}
 
 
@@ -154,5 +160,6 @@ def format_lines(res: dict) -> list[str]:
         lines.append(line)
     lines.append(f"FPFH + RANSAC takes {res['ransac_over_node']:.1f}x the register node's time "
                  f"per pair (CPU; the node's network {res['node_weights']}, "
-                 f"{res['node_threads']} torch thread(s))")
+                 f"{res['node_threads']} torch thread(s)); "
+                 f"{res['ransac_over_node_in_turn']:.1f}x with the scans described in turn")
     return lines

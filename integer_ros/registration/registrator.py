@@ -4,7 +4,8 @@ Steps for one pair (each a small core module):
   1. preprocess: finite, range crop, point cap          (preprocess.py)
   2. describe each scan once: a seeded sample of ``matching.num_samples`` keypoints and
      their learned student features (model/backbone.py; the network's last level runs
-     only where the sample reads it) or FPFH (fpfh.py)
+     only where the sample reads it) or FPFH (fpfh.py); a raw pair's two scans at once
+     on two threads at one torch thread each (``model.parallel_pair``)
   3. match sampled features one-way / mutual / top-k    (matching.py)
   4. SC2-PCR on the correspondences                      (sc2pcr/), or Open3D RANSAC
   5. optional checks by above-ground overlap (overlap.py): when the learned result
@@ -130,6 +131,7 @@ class Registrator:
         if cfg.model.num_threads > 0:
             torch.set_num_threads(cfg.model.num_threads)
         self._lock = threading.Lock()
+        self._pair_pool = None  # describe_pair's second thread, made on first use
         self.model = None
         self.model_id = ""
         self.checkpoint_path: Path | None = None
@@ -241,8 +243,62 @@ class Registrator:
 
     # ------------------------------------------------------------------ registration
     def register(self, source: np.ndarray, target: np.ndarray) -> RegistrationResult:
-        """Register two raw ``(N, 3)`` scans; returns T_target_source."""
-        return self.register_features(self.describe(source), self.describe(target))
+        """Register two raw ``(N, 3)`` scans; returns T_target_source.
+
+        ``timings_ms["total"]`` is this call's wall time (the stages' sum would count a
+        pair described in parallel twice)."""
+        t0 = time.perf_counter()
+        result = self.register_features(*self.describe_pair(source, target))
+        result.timings_ms["total"] = _ms(t0)
+        return result
+
+    def describe_pair(self, source: np.ndarray,
+                      target: np.ndarray) -> tuple[ScanFeatures, ScanFeatures]:
+        """Both raw scans of a pair, each as :meth:`describe` gives it.
+
+        With ``model.parallel_pair``, the learned path on the CPU at one torch thread
+        (``model.num_threads: 1``, the register node's) the target is described on a second thread while this
+        one describes the source, and each scan's constraint ratio is measured there: the
+        numba kernels (which release the GIL) and torch's kernels of the two scans run on
+        two cores, one thread each. Otherwise the scans are described in turn.
+        """
+        if not self._pair_in_parallel():
+            return self.describe(source), self.describe(target)
+        if self._pair_pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pair_pool = ThreadPoolExecutor(1, thread_name_prefix="describe-pair")
+        job = self._pair_pool.submit(self._describe_alone, target)
+        try:
+            described = self._describe_alone(source)
+        except BaseException:
+            job.exception()  # the target's thread is done before the error leaves
+            raise
+        return described, job.result()
+
+    def _pair_in_parallel(self) -> bool:
+        import torch
+
+        with self._lock:
+            learned = self.method in LEARNED_METHODS
+        return (self.cfg.model.parallel_pair and learned and self.device.type == "cpu"
+                and torch.get_num_threads() == 1)
+
+    def _describe_alone(self, points: np.ndarray) -> ScanFeatures:
+        """:meth:`describe` with numba's parallel kernels on this thread only (the other
+        scan of the pair has the other core), the constraint ratio measured too."""
+        from integer_ros.model.sparse.kernels import numba
+
+        saved = numba.get_num_threads() if numba is not None else 0
+        if saved > 1:
+            numba.set_num_threads(1)  # thread-local
+        try:
+            described = self.describe(points)
+            _ = described.constraint_ratio  # measured on first read, here while it is idle
+            return described
+        finally:
+            if saved > 1:
+                numba.set_num_threads(saved)
 
     def register_features(self, source: ScanFeatures, target: ScanFeatures) -> RegistrationResult:
         """Register two described scans (see :meth:`describe`).

@@ -460,6 +460,10 @@ class RegisterNode(LoopNode, Node):
             self._stage(scan, "queue_wait", (t0 - scan.t_recv) * 1e3)
         feats = self.registrator.describe(scan.cloud.points)
         self._stage(scan, "describe", (time.perf_counter() - t0) * 1e3)
+        return self._enough(scan, feats)
+
+    def _enough(self, scan: Scan, feats):
+        """The description, or None (logged) when too few keypoints are left to register."""
         if len(feats.sample) < MIN_SAMPLES:
             self._bad_message(f"scan at {scan.stamp_ns} ns has {len(feats.keypoints)} keypoints "
                               f"after range crop [{self.cfg.data.min_range}, "
@@ -541,12 +545,14 @@ class RegisterNode(LoopNode, Node):
         self._done(scan)
 
     def _process_pair(self, source: Scan, target: Scan) -> None:
-        fs = self._describe(source)
-        if fs is None:
-            return
         target.timing_ms = source.timing_ms  # one pair, one timing record
-        ft = self._describe(target)
-        if ft is None:
+        t0 = time.perf_counter()
+        self._stage(source, "queue_wait", (t0 - source.t_recv) * 1e3)
+        # both at once where model.parallel_pair allows (Registrator.describe_pair)
+        fs, ft = self.registrator.describe_pair(source.cloud.points, target.cloud.points)
+        self._stage(source, "describe", (time.perf_counter() - t0) * 1e3)
+        fs, ft = self._enough(source, fs), self._enough(target, ft)
+        if fs is None or ft is None:
             return
         result, cov = self._register(source, self._current(fs), self._current(ft))
         self._publish_relative(source, result.T_target_source, cov)

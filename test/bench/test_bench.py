@@ -137,7 +137,8 @@ def test_alternatives_section_compares_methods_on_pairs_with_ground_truth(tmp_pa
     data, text = bench(tmp_path, capsys, "--sections", "alternatives", "--pairs", "1", *QUICK)
     res = data["alternatives"]
     rows = {r["method"]: r for r in res["rows"]}
-    assert set(rows) == {"fpfh+ransac", "fpfh+sc2pcr", "learned+sc2pcr", "register node"}
+    assert set(rows) == {"fpfh+ransac", "fpfh+sc2pcr", "learned+sc2pcr", "register node",
+                         "node, in turn"}
     assert len(res["pairs"]) == 1 and 5.0 <= res["pairs"][0]["distance_m"] < 10.0
     for r in rows.values():
         assert positive(r["cpu"]) and r["cpu"]["scored"] == 1 and r["cpu"]["x_learned"] > 0
@@ -156,6 +157,11 @@ def test_alternatives_section_compares_methods_on_pairs_with_ground_truth(tmp_pa
     assert res["ransac_over_node"] == pytest.approx(
         rows["fpfh+ransac"]["cpu"]["median_ms"] / node["median_ms"])
     assert f"FPFH + RANSAC takes {res['ransac_over_node']:.1f}x the register node's" in text
+    in_turn = rows["node, in turn"]["cpu"]  # the same registrator, the pair's scans in turn
+    assert in_turn["weights"] == "coarse50" and in_turn["success"] == node["success"]
+    assert in_turn["rte_m"] == pytest.approx(node["rte_m"], abs=1e-9)
+    assert res["ransac_over_node_in_turn"] == pytest.approx(
+        rows["fpfh+ransac"]["cpu"]["median_ms"] / in_turn["median_ms"])
 
 
 @pytest.mark.ros

@@ -154,3 +154,56 @@ def test_pose_alternatives_alone_run_the_overlap_check_and_keep_a_right_pose(sim
     assert "alternatives" not in d and d["first_overlap"] == result.first_overlap
     with pytest.raises(Exception, match="pose_alternatives"):
         small_cfg("registration.pose_alternatives=-1")
+
+
+def _thread_recorder(reg):
+    """Records the thread each of ``reg``'s describes runs on."""
+    import threading
+
+    names, describe = [], reg.describe
+
+    def recorded(points):
+        names.append(threading.current_thread().name)
+        return describe(points)
+
+    reg.describe = recorded
+    return names
+
+
+def test_a_pair_described_on_two_threads_registers_as_one_described_in_turn(sim_pair):
+    src, tgt, T_gt = sim_pair
+    common = ("model.checkpoint=coarse50", "data.voxel_size=0.5", "registration.method=learned")
+    in_turn = Registrator(small_cfg(*common, "model.parallel_pair=false"))
+    names_turn = _thread_recorder(in_turn)
+    expected = in_turn.register(src, tgt)
+    parallel = Registrator(small_cfg(*common))
+    names = _thread_recorder(parallel)
+    got = parallel.register(src, tgt)
+    assert names_turn == ["MainThread", "MainThread"]
+    assert sorted(n.split("_")[0] for n in names) == ["MainThread", "describe-pair"]
+    np.testing.assert_array_equal(got.T_target_source, expected.T_target_source)
+    assert got.num_inliers == expected.num_inliers and got.converged
+    # the call's wall time: both describes overlap, so not the stages' sum
+    assert got.timings_ms["total"] >= got.timings_ms["matching"] + got.timings_ms["sc2pcr"]
+    rre, rte = transform_errors(got.T_target_source, T_gt)
+    assert rte < 0.5 and rre < 1.0, (rre, rte)
+    a, b = parallel.describe_pair(src, tgt)
+    torch.testing.assert_close(a.feats, in_turn.describe(src).feats, rtol=0, atol=0)
+    assert a.constraint is not None and b.constraint is not None  # measured in their threads
+    # a bad scan raises its own error once the other thread is done; the pair pool goes on
+    with pytest.raises(ValueError):
+        parallel.register(np.zeros((10, 2), np.float32), tgt)
+    assert parallel.register(src, tgt).num_inliers == expected.num_inliers
+
+
+def test_a_pair_is_described_in_turn_at_two_torch_threads(sim_pair):
+    src, tgt, _ = sim_pair
+    saved = torch.get_num_threads()
+    try:
+        reg = Registrator(small_cfg("model.checkpoint=coarse50", "data.voxel_size=0.5",
+                                    "model.num_threads=2"))
+        names = _thread_recorder(reg)
+        reg.register(src, tgt)
+        assert names == ["MainThread", "MainThread"]
+    finally:
+        torch.set_num_threads(saved)
