@@ -257,10 +257,11 @@ class Registrator:
         """Both raw scans of a pair, each as :meth:`describe` gives it.
 
         With ``model.parallel_pair``, the learned path on the CPU at one torch thread
-        (``model.num_threads: 1``, the register node's) the target is described on a second thread while this
-        one describes the source, and each scan's constraint ratio is measured there: the
-        numba kernels (which release the GIL) and torch's kernels of the two scans run on
-        two cores, one thread each. Otherwise the scans are described in turn.
+        (``model.num_threads: 1``, the register node's), the target is described on a
+        second thread while this one describes the source, each scan's constraint ratio
+        measured there too: the numba kernels (which release the GIL) and torch's kernels
+        of the two scans run on two cores, one thread each. Otherwise the scans are
+        described in turn. The descriptions are the same either way.
         """
         if not self._pair_in_parallel():
             return self.describe(source), self.describe(target)
