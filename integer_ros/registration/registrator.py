@@ -56,18 +56,23 @@ class ScanFeatures:
     # kept, so a scan that is the target of one pair and the source of the next pays once
     fallback: "ScanFeatures | None" = field(default=None, repr=False)
     constraint_radius: float = 0.9  # m, the degeneracy check's normals (3 voxels)
+    _constraint_lock: threading.Lock = field(default_factory=threading.Lock, init=False,
+                                             repr=False, compare=False)
 
     @property
     def constraint_ratio(self) -> float:
         """degeneracy.py's ratio of the keypoints' normals; 0: the scene cannot fix a pose.
-        Measured once, on first read (its time is ``timings_ms["degeneracy"]``)."""
-        if self.constraint is None:
-            from integer_ros.registration.degeneracy import constraint_ratio
+        Measured once, on first read (its time is ``timings_ms["degeneracy"]``); a second
+        thread reading it meanwhile waits for that value."""
+        with self._constraint_lock:
+            if self.constraint is None:
+                from integer_ros.registration.degeneracy import constraint_ratio
 
-            t0 = time.perf_counter()
-            self.constraint = constraint_ratio(self.keypoints, radius=self.constraint_radius)
-            self.timings_ms["degeneracy"] = _ms(t0)
-        return self.constraint
+                t0 = time.perf_counter()
+                self.constraint = constraint_ratio(self.keypoints,
+                                                   radius=self.constraint_radius)
+                self.timings_ms["degeneracy"] = _ms(t0)
+            return self.constraint
 
 
 @dataclass

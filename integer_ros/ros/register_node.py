@@ -449,6 +449,15 @@ class RegisterNode(LoopNode, Node):
                     break
                 except queue.Full:
                     continue
+            if len(self.queue) == 0:
+                # idle: the degeneracy check's normals while the worker matches this scan
+                # (it waits for the value if it gets there first), off the path to its
+                # pose; with a scan waiting the worker measures them and this thread
+                # describes that scan (describing is the slower stage)
+                try:
+                    _ = feats.constraint_ratio
+                except Exception:  # noqa: BLE001 - the worker reads it again and reports it
+                    pass
 
     def _stage(self, scan: Scan, name: str, ms: float) -> None:
         scan.timing_ms[name] = scan.timing_ms.get(name, 0.0) + ms

@@ -207,3 +207,30 @@ def test_a_pair_is_described_in_turn_at_two_torch_threads(sim_pair):
         assert names == ["MainThread", "MainThread"]
     finally:
         torch.set_num_threads(saved)
+
+
+def test_the_constraint_ratio_is_measured_once_when_two_threads_read_it(sim_pair, monkeypatch):
+    import threading
+    import time
+
+    from integer_ros.registration import degeneracy
+
+    src, _, _ = sim_pair
+    scan = Registrator(small_cfg("registration.method=fpfh")).describe(src)
+    calls, measure = [], degeneracy.constraint_ratio
+
+    def counted(*args, **kwargs):
+        calls.append(threading.current_thread().name)
+        time.sleep(0.2)  # the other reader arrives meanwhile
+        return measure(*args, **kwargs)
+
+    monkeypatch.setattr(degeneracy, "constraint_ratio", counted)
+    values = []
+    readers = [threading.Thread(target=lambda: values.append(scan.constraint_ratio))
+               for _ in range(2)]
+    for r in readers:
+        r.start()
+    for r in readers:
+        r.join()
+    assert len(calls) == 1 and len(values) == 2 and values[0] == values[1] > 0
+    assert scan.timings_ms["degeneracy"] > 0
