@@ -51,7 +51,8 @@ class WeightsConfig:
     # tiny widths distilled onto 0.4 and 0.5 m voxels (coarse50 is the register node's;
     # set data.voxel_size to the weights' edge);
     # "turned": the narrow student that describes a scan alike at any heading (sensors that
-    # turn: hand-held, small robots; it loses far car pairs, docs/RESULTS.md);
+    # turn: hand-held, small robots; it loses far car pairs, docs/RESULTS.md); "turned50":
+    # coarse50 taught the same, at coarse50's speed (data.voxel_size 0.5);
     # "" or "none": no weights (learned -> FPFH fallback); otherwise a path to a checkpoint
     # written by `integer-ros train` or `integer-ros distill`.
     checkpoint: str = "default"

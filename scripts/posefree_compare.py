@@ -1,6 +1,7 @@
 """Several weights scored pose-free on one bag without poses: agreement with FPFH +
 SC2-PCR + ICP references, RR per time-gap bin and mRR (the scoring of
-`integer-ros adapt-experiment`), with the range crop derived from the bag.
+`integer-ros adapt-experiment`), with the range crop derived from the bag; each network
+at the voxel size its checkpoint records (else the one derived from the bag).
 
     python scripts/posefree_compare.py BAG default,narrow,turned [--per-bin 12] [--threads 2]
 """
@@ -19,7 +20,8 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     args = p.parse_args()
 
-    from integer_ros.model.checkpoint import resolve_checkpoint
+    from integer_ros.bench.common import voxel_override
+    from integer_ros.model.checkpoint import checkpoint_voxel_size, resolve_checkpoint
     from integer_ros.ros.tools.adapt_experiment import posefree_reference, score_posefree
     from integer_ros.train.adapt.settings import bag_settings
 
@@ -30,8 +32,11 @@ def main() -> int:
     overrides = [o for o in settings.overrides() if o.split(".")[0] in registration]
     overrides.append(f"model.num_threads={args.threads}")
     ref = posefree_reference(bag, args.per_bin, overrides, "time")
-    weights = {w: resolve_checkpoint(w) for w in args.weights.split(",") if w}
-    scores = score_posefree(weights, ref, overrides, print)
+    scores = {}
+    for w in (w for w in args.weights.split(",") if w):
+        # a network is scored on the voxels it was trained at, where its checkpoint says
+        edge = voxel_override(checkpoint_voxel_size(w))
+        scores.update(score_posefree({w: resolve_checkpoint(w)}, ref, overrides + edge, print))
     bins = list(next(iter(scores.values()))["bins"])
     print("| weights | " + " | ".join(bins) + " | mRR |")
     for name, s in scores.items():

@@ -34,7 +34,8 @@ BUNDLED = {"default": "student_kitti.pt",  # the KITTI recipe's student
            "turned": "student_kitti_turned.pt",  # narrow, taught one description per heading
            "tiny": "student_kitti_tiny.pt",  # distilled too, a quarter of the parameters
            "coarse": "student_kitti_coarse.pt",  # tiny's widths at 0.4 m voxels
-           "coarse50": "student_kitti_coarse50.pt"}  # at 0.5 m: the register node's
+           "coarse50": "student_kitti_coarse50.pt",  # at 0.5 m: the register node's
+           "turned50": "student_kitti_turned50.pt"}  # coarse50 taught any heading
 
 
 def default_checkpoint_path() -> Path:

@@ -1,0 +1,69 @@
+"""The bundled weights: each loads, records the voxel edge its provenance states, and the
+students taught every heading describe a turned scan as they describe it upright."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from integer_ros.config import DataConfig
+from integer_ros.model.backbone import extract_features
+from integer_ros.model.checkpoint import (
+    BUNDLED,
+    bundled_checkpoint_path,
+    load_checkpoint,
+    model_from_checkpoint,
+    recorded_voxel_size,
+    resolve_checkpoint,
+)
+
+
+@pytest.mark.parametrize("name", sorted(BUNDLED))
+def test_every_bundled_checkpoint_loads_at_the_edge_its_provenance_states(name):
+    path = bundled_checkpoint_path(name)
+    model, meta = model_from_checkpoint(path, "cpu")
+    provenance = json.loads(path.with_suffix(".json").read_text())
+    # the provenance counts every stored tensor (batch-norm statistics too)
+    assert sum(v.numel() for v in model.state_dict().values()) == provenance["params"]
+    # without a record the weights are described at data.voxel_size's default, 0.3 m
+    recorded = recorded_voxel_size(load_checkpoint(path)) or DataConfig().voxel_size
+    assert recorded == provenance.get("voxel_size", 0.3)
+
+
+def _rz(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]],
+                    np.float32)
+
+
+def _turned_agreement(name: str, points: np.ndarray, deg: float) -> float:
+    """Mean cosine between a network's descriptors of the scan's points that are keypoints
+    both upright and turned by ``deg`` about z (0.5 m voxels)."""
+    model, _ = model_from_checkpoint(resolve_checkpoint(name), "cpu")
+    kp0, f0 = extract_features(model, points, 0.5)
+    R = _rz(deg)
+    kp1, f1 = extract_features(model, points @ R.T, 0.5)
+    back, upright = torch.as_tensor(kp1 @ R), torch.as_tensor(kp0)
+    dist, row = [], []
+    for i in range(0, len(back), 2000):
+        d = torch.cdist(back[i:i + 2000], upright)
+        best = d.min(1)
+        dist.append(best.values)
+        row.append(best.indices)
+    dist, row = torch.cat(dist), torch.cat(row)
+    same = torch.nonzero(dist < 1e-3).squeeze(1)  # the same real point, a keypoint in both
+    assert len(same) > 1000
+    return float((f1[same] * f0[row[same]]).sum(1).mean())
+
+
+def test_turned50_describes_a_turned_scan_as_upright_and_coarse50_does_not():
+    from integer_ros.sim import iter_scans, load_sim_config
+
+    cfg = load_sim_config(None, ["trajectory.source=procedural", "trajectory.frames=1",
+                                 "sensor.preset=hdl32", "seed=5"])
+    (_, _, points), = list(iter_scans(cfg, [0]))
+    points = np.ascontiguousarray(points[:, :3], dtype=np.float32)
+    for deg in (90.0, 135.0):
+        turned, upright_only = (_turned_agreement(n, points, deg) for n in ("turned50", "coarse50"))
+        assert turned > 0.95 and upright_only < 0.85, (deg, turned, upright_only)
