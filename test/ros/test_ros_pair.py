@@ -13,13 +13,20 @@ NS = 1_000_000_000
 PAIRS = 6
 
 
+# FPFH, and the node's own network (coarse50, one torch thread): a pair's two scans are
+# then described at once on two threads (model.parallel_pair)
+PATHS = {"fpfh": FAST, "learned": {"matching": {"num_samples": 1000},
+                                   "data": {"max_range": 100.0}}}
+
+
+@pytest.mark.parametrize("path", sorted(PATHS))
 def test_pair_mode_registers_each_source_onto_its_jittered_target(sim_sequence, graph,
-                                                                   start_node):
+                                                                   start_node, path):
     from sensor_msgs.msg import PointCloud2
 
     clouds, T_world = read_clouds(sim_sequence)
-    node = start_node(merge(FAST, {"node": {"mode": "pair", "pair_slop": 0.05,
-                                            "qos": "reliable", "queue_size": 20}}))
+    node = start_node(merge(PATHS[path], {"node": {"mode": "pair", "pair_slop": 0.05,
+                                                   "qos": "reliable", "queue_size": 20}}))
     src_pub = graph.node.create_publisher(PointCloud2, "/source_points", reliable())
     tgt_pub = graph.node.create_publisher(PointCloud2, "/target_points", reliable())
     rec = Recorder(graph.node, lockstep=False, probe=False)
