@@ -5,7 +5,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from integer_ros.config import DataConfig
 from integer_ros.model.backbone import extract_features
@@ -38,23 +37,18 @@ def _rz(deg: float) -> np.ndarray:
 
 
 def _turned_agreement(name: str, points: np.ndarray, deg: float) -> float:
-    """Mean cosine between a network's descriptors of the scan's points that are keypoints
-    both upright and turned by ``deg`` about z (0.5 m voxels)."""
+    """Mean cosine between a network's descriptors of the scan turned by ``deg`` about z
+    and of the upright voxel each turned voxel's point lies in (0.5 m voxels)."""
+    from integer_ros.model.sparse.tensor import from_points
+    from integer_ros.train.distill import teacher_rows
+
     model, _ = model_from_checkpoint(resolve_checkpoint(name), "cpu")
-    kp0, f0 = extract_features(model, points, 0.5)
-    R = _rz(deg)
-    kp1, f1 = extract_features(model, points @ R.T, 0.5)
-    back, upright = torch.as_tensor(kp1 @ R), torch.as_tensor(kp0)
-    dist, row = [], []
-    for i in range(0, len(back), 2000):
-        d = torch.cdist(back[i:i + 2000], upright)
-        best = d.min(1)
-        dist.append(best.values)
-        row.append(best.indices)
-    dist, row = torch.cat(dist), torch.cat(row)
-    same = torch.nonzero(dist < 1e-3).squeeze(1)  # the same real point, a keypoint in both
-    assert len(same) > 1000
-    return float((f1[same] * f0[row[same]]).sum(1).mean())
+    turned = points @ _rz(deg).T
+    rows = teacher_rows(points, from_points([turned], 0.5).point_index[0], 0.5)
+    upright = extract_features(model, points, 0.5)[1][rows]
+    described = extract_features(model, turned, 0.5)[1]
+    assert len(rows) == len(described) > 1000
+    return float((described * upright).sum(1).mean())
 
 
 def test_turned50_describes_a_turned_scan_as_upright_and_coarse50_does_not():
