@@ -11,7 +11,6 @@ from integer_ros.model.backbone import extract_features
 from integer_ros.model.checkpoint import (
     BUNDLED,
     bundled_checkpoint_path,
-    load_checkpoint,
     model_from_checkpoint,
     recorded_voxel_size,
     resolve_checkpoint,
@@ -26,7 +25,7 @@ def test_every_bundled_checkpoint_loads_at_the_edge_its_provenance_states(name):
     # the provenance counts every stored tensor (batch-norm statistics too)
     assert sum(v.numel() for v in model.state_dict().values()) == provenance["params"]
     # without a record the weights are described at data.voxel_size's default, 0.3 m
-    recorded = recorded_voxel_size(load_checkpoint(path)) or DataConfig().voxel_size
+    recorded = recorded_voxel_size(meta) or DataConfig().voxel_size
     assert recorded == provenance.get("voxel_size", 0.3)
 
 
