@@ -47,7 +47,7 @@ lint: venv
 test: venv lint
 	INTEGER_ROS_REQUIRE_ROS=1 ROS_DOMAIN_ID=$(DOMAIN) $(PY) -m pytest -q $(PYTEST_ARGS)
 
-# The slow checks (DDP kill/resume, adapt experiment and soak, shipped-weights regression).
+# The slow checks (DDP, kill -9, adapt experiment and soak, memory, shipped-weights regression).
 test-slow: venv
 	INTEGER_ROS_REQUIRE_ROS=1 ROS_DOMAIN_ID=$(DOMAIN) $(PY) -m pytest -q -m slow
 

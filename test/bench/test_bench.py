@@ -165,6 +165,7 @@ def test_alternatives_section_compares_methods_on_pairs_with_ground_truth(tmp_pa
 
 
 @pytest.mark.ros
+@pytest.mark.slow  # two nodes start and replay (~35-50 s)
 def test_memory_section_reads_the_peak_rss_of_both_nodes(tmp_path, capsys):
     import_ros("rclpy")
     data, text = bench(tmp_path, capsys, "--sections", "memory", "--scans", "3",

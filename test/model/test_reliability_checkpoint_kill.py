@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from integer_ros.model.checkpoint import load_checkpoint
 from integer_ros.train.adapt import CheckpointRotation
 
@@ -50,6 +52,7 @@ def _start(folder: Path) -> subprocess.Popen:
     return proc
 
 
+@pytest.mark.slow  # starts and kills a writer process until kills land mid-write (~30-40 s)
 def test_checkpoint_writer_survives_kill_9_mid_write(tmp_path):
     rng = random.Random(8)
     rotation = CheckpointRotation(tmp_path, KEEP)

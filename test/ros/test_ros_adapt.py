@@ -12,6 +12,7 @@ import pytest
 import yaml
 from ros_helpers import FAST, call_service, merge, read_clouds, reliable, ros2_run, wait_until
 
+from integer_ros.errors import IntegerRosError
 from integer_ros.ros.msgs import cloud_to_msg
 from integer_ros.ros.tools.harness import NodeProcess, Recorder
 from integer_ros.train.adapt import CheckpointRotation
@@ -81,6 +82,32 @@ def start_weights(tmp_path_factory) -> Path:
     return save_checkpoint(path, build_model(cfg.model, 0, torch.device("cpu")), cfg.model)
 
 
+@pytest.fixture(scope="module")
+def unfitted_weights(tmp_path_factory) -> Path:
+    """The bundled coarse50 weights with their batch-norm statistics reset: a network whose
+    normalisation fits no sensor yet. The statistics its first intervals gather lift its
+    probe score (a new best, published); later intervals scatter around it (rolled back).
+    A random network cannot serve: its teacher labels nothing, so only the statistics
+    move, and its probe score falls from the start's."""
+    import torch
+
+    from integer_ros.model.checkpoint import (
+        bundled_checkpoint_path,
+        model_from_checkpoint,
+        save_checkpoint,
+    )
+
+    path = bundled_checkpoint_path("coarse50")
+    if not path.is_file():
+        pytest.skip(f"no bundled coarse50 weights at {path}")
+    model, meta = model_from_checkpoint(path)
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.reset_running_stats()
+    return save_checkpoint(tmp_path_factory.mktemp("unfitted") / "start.pt", model,
+                           meta["model_cfg"])
+
+
 def _play(graph, bag: Path) -> None:
     """The bag's /points into the graph (the player, in this process), reliable offer."""
     from integer_ros.ros.player import Player, PlayOptions
@@ -121,8 +148,11 @@ class Diag:
         return dict(self.rec.run.diagnostics)
 
     def until(self, cond, what: str, timeout: float = 60.0) -> dict:
-        wait_until(lambda: self.rec.diagnostics_count > 0 and cond(self.rec.run.diagnostics),
-                   timeout, what, self.node)
+        try:
+            wait_until(lambda: self.rec.diagnostics_count > 0 and cond(self.rec.run.diagnostics),
+                       timeout, what, self.node)
+        except IntegerRosError as e:  # the last values say where the node stood
+            raise IntegerRosError(f"{e}\nlast diagnostics: {dict(self.rec.run.diagnostics)}") from e
         return dict(self.rec.run.diagnostics)
 
 
@@ -256,19 +286,18 @@ def test_guard_refuses_a_collapsed_update(sim_bag, graph, start_adapt, start_wei
 
 
 def test_the_register_node_only_ever_receives_the_best_checkpoint(
-        sim_bag, graph, start_node, start_adapt, start_weights, tmp_path):
+        sim_bag, graph, start_node, start_adapt, unfitted_weights, tmp_path):
     """The probe on: a checkpoint is announced only when its probe score beats the best
-    (margin 0 here: the tiny network's scores are near chance and tie often), the rest
-    roll back; the register node ends on the best, the score history is in the folder."""
+    (margin 0 here: the gains of single steps are small), the rest roll back; the register
+    node ends on the best, the score history is in the folder."""
     import json
 
     from integer_ros.model.checkpoint import checkpoint_id
 
     out = tmp_path / "adapt_out"
     params = merge(merge(TINY, OPEN_GUARD), {
-        "model": {"checkpoint": str(start_weights)},
+        "model": {"checkpoint": str(unfitted_weights)},
         "adapt": {"out_dir": str(out), "checkpoint_every": 1, "keep_last": 100},
-        "teacher_student": {"optim": {"lr": 0.01}},  # big steps: scores move both ways
         "schedule": {"gap_max_s": 1.0, "start_s": 0.5},
         "probe": {"pairs": 3, "min_span_s": 1.0, "min_reference_inliers": 20, "margin": 0.0,
                   "num_samples": 1000}})

@@ -61,6 +61,7 @@ def test_a_driver_without_the_profile_reaches_the_node(start_node, graph, ros_en
     assert node.stop() == 0
 
 
+@pytest.mark.slow  # 14 s of 2 MB clouds, longer than the node's silence window
 def test_big_best_effort_clouds_from_a_default_driver_arrive_or_the_node_says_why(
         start_node, graph, ros_env):
     """2 MB best-effort clouds from a driver on Fast DDS defaults: its 512 KiB segment

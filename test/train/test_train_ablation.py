@@ -24,6 +24,7 @@ def test_variant_overrides_switch_exactly_one_component(tmp_path):
         variant_overrides("no_magic", teacher, 7)
 
 
+@pytest.mark.slow  # trains and scores each variant (~20-25 s)
 def test_ablate_trains_scores_and_tabulates(tmp_path, capsys):
 
     from integer_ros.io.bag import convert_kitti

@@ -232,6 +232,7 @@ def _close_rows(a: list[dict], b: list[dict]) -> bool:
     return True
 
 
+@pytest.mark.slow  # torchrun launches (~50 s for the module's runs)
 def test_two_processes_equal_one_on_the_same_global_batch(runs):
     from integer_ros.train.logs import read_log
 
@@ -255,12 +256,14 @@ def test_two_processes_equal_one_on_the_same_global_batch(runs):
     assert _close_rows(rows1, rows2)
 
 
+@pytest.mark.slow  # torchrun launches (~50 s for the module's runs)
 def test_every_rank_holds_the_same_models(runs, live):
     for run in (runs[2], live):
         r0, r1 = run["ranks"]
         assert len(r0["digests"]) == 2 + 2 + 3 and r0["digests"] == r1["digests"]
 
 
+@pytest.mark.slow  # torchrun launches (~50 s for the module's runs)
 def test_only_rank_0_writes_and_checkpoints_load(runs, live, sequence):
     from integer_ros.model.checkpoint import model_from_checkpoint
 

@@ -283,12 +283,14 @@ class RosGraph:
 
 
 def wait_until(cond, timeout: float, what: str, node_proc: NodeProcess | None = None) -> None:
-    """Poll ``cond`` every 50 ms; IntegerRosError naming ``what`` on timeout or a dead node."""
+    """Poll ``cond`` every 50 ms; IntegerRosError naming ``what`` on timeout or a dead node
+    (with the node's last log lines when ``node_proc`` is given)."""
     deadline = time.monotonic() + timeout
     while not cond():
         if node_proc is not None and not node_proc.alive():
             raise IntegerRosError(f"the {node_proc.verb} node exited ({node_proc.proc.returncode}) "
                                   f"before {what}:\n{node_proc.log_tail()}")
         if time.monotonic() > deadline:
-            raise IntegerRosError(f"timed out after {timeout:.0f} s waiting for {what}")
+            tail = f":\n{node_proc.log_tail()}" if node_proc is not None else ""
+            raise IntegerRosError(f"timed out after {timeout:.0f} s waiting for {what}{tail}")
         time.sleep(0.05)
