@@ -157,13 +157,14 @@ class Registrator:
         long-running caller's first scan does not pay for it (seconds on a new machine)."""
         from integer_ros.model.sparse import kernels
         from integer_ros.registration import neighbourhood
-        from integer_ros.registration.sc2pcr import bits, consensus_kernel, upper
+        from integer_ros.registration.sc2pcr import bits, consensus_kernel, fit_kernel, upper
 
         kernels.warm_up()
         neighbourhood.warm_up()
         bits.warm_up()
         upper.warm_up()
         consensus_kernel.warm_up()
+        fit_kernel.warm_up()
 
     # ------------------------------------------------------------------ weights
     def load_weights(self, path: str | Path) -> str:

@@ -31,7 +31,7 @@ import torch
 from integer_ros.compiled import threads
 from integer_ros.config import SC2PCRConfig
 from integer_ros.registration.matching import sample_indices
-from integer_ros.registration.sc2pcr import bits, consensus_kernel, upper
+from integer_ros.registration.sc2pcr import bits, consensus_kernel, fit_kernel, upper
 from integer_ros.registration.sc2pcr.compatibility import (
     _gather,
     compatibility,
@@ -370,7 +370,10 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
             members, weights = consensus_kernel.consensus(
                 src, tgt, seeds, first, cfg.k2, cfg.d_thr, cfg.power_iters,
                 cfg.power_tol)  # (S, k2) x2
-        src_sets, tgt_sets = _gather(src, members), _gather(tgt, members)  # (S, k2, 3)
+        clock.lap("consensus")
+        with threads(torch.get_num_threads()):  # fits and counts in one compiled pass
+            hyps, counts = fit_kernel.hypotheses(src, tgt, members, weights,
+                                                 cfg.inlier_threshold)  # (S, 4, 4), (S,)
     else:
         sc2 = second_order_compatibility(hard, seeds)  # (S, N)
         del soft, hard
@@ -380,9 +383,9 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
         src_sets, tgt_sets = _gather(src, members), _gather(tgt, members)  # (S, k2, 3)
         weights = consensus_weights(src_sets, tgt_sets, cfg.d_thr, cfg.power_iters,
                                     cfg.power_tol)  # (S, k2)
-    clock.lap("consensus")
-    hyps = weighted_kabsch(src_sets, tgt_sets, weights)  # (S, 4, 4)
-    counts = count_inliers(hyps, src, tgt, cfg.inlier_threshold)  # (S,)
+        clock.lap("consensus")
+        hyps = weighted_kabsch(src_sets, tgt_sets, weights)  # (S, 4, 4)
+        counts = count_inliers(hyps, src, tgt, cfg.inlier_threshold)  # (S,)
     best = hyps[torch.argmax(counts)]
     clock.lap("hypotheses")
     T = refine_pose(best, src, tgt, cfg.refine_threshold, cfg.refine_iters)
