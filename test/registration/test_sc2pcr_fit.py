@@ -58,3 +58,26 @@ def test_a_set_along_one_line_gives_a_proper_rotation_that_fits_it():
     R = hyps[0, :3, :3]
     assert torch.allclose(R @ R.T, torch.eye(3, dtype=torch.float64), atol=1e-9)
     assert abs(float(torch.linalg.det(R)) - 1.0) < 1e-9 and int(counts[0]) == 10
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 50, 1500, 8000])
+def test_suppression_is_the_torch_one(n):
+    from integer_ros.registration.sc2pcr.estimator import _beaten
+
+    src, _ = correspondences(n, n) if n else (torch.zeros(0, 3), None)
+    scores = torch.rand(n, generator=torch.Generator().manual_seed(n))
+    assert torch.equal(fit_kernel.beaten(src, scores, 0.6), _beaten(src, scores, 0.6))
+
+
+def test_suppression_in_a_crowd_and_among_equal_scores():
+    """Every point within the radius of all others (the torch code's dense fallback):
+    only the best survives; equal scores beat nobody."""
+    from integer_ros.registration.sc2pcr.estimator import _beaten
+
+    gen = torch.Generator().manual_seed(0)
+    crowd = 0.05 * torch.rand(3000, 3, generator=gen)
+    scores = torch.rand(3000, generator=gen)
+    got = fit_kernel.beaten(crowd, scores, 0.6)
+    assert torch.equal(got, _beaten(crowd, scores, 0.6))
+    assert int((~got).sum()) == 1 and not got[torch.argmax(scores)]
+    assert not fit_kernel.beaten(crowd[:10], torch.ones(10), 0.6).any()

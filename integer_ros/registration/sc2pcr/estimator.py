@@ -152,7 +152,8 @@ def _beaten(points: torch.Tensor, scores: torch.Tensor, radius: float) -> torch.
 
 def select_seeds(points: torch.Tensor, scores: torch.Tensor, radius: float,
                  max_num: int) -> torch.Tensor:
-    """Non-maximum suppression: correspondences whose score is a local maximum.
+    """Non-maximum suppression: correspondences whose score is a local maximum (compiled
+    on the CPU where numba is: fit_kernel.beaten).
 
     Args:
         points: ``(N, 3)`` source points of the correspondences (the NMS neighbourhood).
@@ -163,7 +164,10 @@ def select_seeds(points: torch.Tensor, scores: torch.Tensor, radius: float,
     Returns:
         ``(S,) int64`` seed indices, ``S <= max_num``, by decreasing score.
     """
-    cand = torch.nonzero(~_beaten(points, scores, radius))[:, 0]  # (C,)
+    compiled = fit_kernel.AVAILABLE and points.device.type == "cpu"
+    beaten = (fit_kernel.beaten(points.float(), scores.float(), radius) if compiled
+              else _beaten(points, scores, radius))
+    cand = torch.nonzero(~beaten)[:, 0]  # (C,)
     order = torch.argsort(scores[cand], descending=True, stable=True)
     return cand[order[:max_num]]
 

@@ -1,5 +1,9 @@
-"""SC2-PCR's hypotheses in one compiled pass (numba): each seed's weighted rigid fit and
-its inlier count over all correspondences.
+"""SC2-PCR's seeds and hypotheses compiled (numba): the non-maximum suppression that picks
+the seeds, and in one pass each seed's weighted rigid fit and its inlier count over all
+correspondences.
+
+The suppression walks the points in order of x (a point's rivals lie within the radius
+in x); the torch code builds a hash grid's candidate pairs with a dozen tensor passes.
 
 The torch code (:func:`~integer_ros.registration.sc2pcr.pose_fit.weighted_kabsch`, then
 :func:`~integer_ros.registration.sc2pcr.pose_fit.count_inliers`) runs a batched 3 x 3
@@ -151,6 +155,47 @@ if AVAILABLE:
             counts[s] = _count(c, hyps[s], thr2)
 
 
+if AVAILABLE:
+
+    @_jit
+    def _beaten(p, s, order, radius, out):
+        """``out[i]``: a point closer than ``radius`` to point ``i`` scores higher. The
+        points in ``order`` of x: each one's candidates lie within ``radius`` in x."""
+        n = order.shape[0]
+        r2 = radius * radius
+        for a in range(n):
+            i = order[a]
+            hit = False
+            for step in (1, -1):
+                b = a + step
+                while 0 <= b < n and abs(p[order[b], 0] - p[i, 0]) < radius and not hit:
+                    j = order[b]
+                    if s[j] > s[i]:
+                        dx = p[i, 0] - p[j, 0]
+                        dy = p[i, 1] - p[j, 1]
+                        dz = p[i, 2] - p[j, 2]
+                        hit = dx * dx + dy * dy + dz * dz < r2
+                    b += step
+            out[i] = hit
+
+
+def beaten(points: torch.Tensor, scores: torch.Tensor, radius: float) -> torch.Tensor:
+    """``(N,) bool``: some point closer than ``radius`` has a strictly higher score (what
+    :func:`~integer_ros.registration.sc2pcr.estimator.select_seeds` suppresses).
+
+    Args:
+        points: ``(N, 3)`` float32 CPU points.
+        scores: ``(N,)`` float32 scores.
+        radius: suppression radius (m).
+    """
+    p = np.ascontiguousarray(points.numpy(), dtype=np.float32)
+    out = np.zeros(len(p), np.bool_)
+    if len(p):
+        _beaten(p, np.ascontiguousarray(scores.numpy(), dtype=np.float32),
+                np.argsort(p[:, 0], kind="stable"), np.float32(radius), out)
+    return torch.from_numpy(out)
+
+
 def hypotheses(src: torch.Tensor, tgt: torch.Tensor, members: torch.Tensor,
                weights: torch.Tensor, inlier_threshold: float
                ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -185,3 +230,4 @@ def warm_up() -> None:
     points = torch.rand(8, 3)
     with threads(1):
         hypotheses(points, points, torch.arange(6).reshape(2, 3), torch.ones(2, 3), 0.6)
+        beaten(points, points[:, 0], 0.6)
