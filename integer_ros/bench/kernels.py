@@ -3,9 +3,11 @@
 Two sets are timed side by side where ``--baseline`` asks for it:
 
   new       kernel maps and voxelisation in numba (model/sparse/kernels.py); the SC2
-            product as int8 GEMM where AMX is, else packed-bit popcounts (sc2pcr/bits.py)
+            product as int8 GEMM where AMX is, else packed-bit popcounts (sc2pcr/bits.py);
+            the seeds and hypotheses compiled (sc2pcr/fit_kernel.py)
   baseline  the pure-PyTorch maps and voxelisation; the SC2 product as int8 GEMM where
-            AMX is, else the float32 GEMM (the implementation before the compiled kernels)
+            AMX is, else the float32 GEMM; torch seeds and fits (the implementation
+            before the compiled kernels)
 
 ``--cpu-isa`` caps oneDNN and MKL at an instruction set before torch loads (e.g. ``avx2``
 on an AMX machine measures what a CPU without AMX gets) and then also keeps the SC2
@@ -46,11 +48,16 @@ def cpu_model() -> str:
 
 def _variant_env(variant: str) -> dict[str, str]:
     from integer_ros.model.sparse.kernels import ENV as MAPS_ENV
-    from integer_ros.registration.sc2pcr.estimator import SC2_KERNEL_ENV, amx_available
+    from integer_ros.registration.sc2pcr.estimator import (
+        SC2_FITS_ENV,
+        SC2_KERNEL_ENV,
+        amx_available,
+    )
 
     if variant == "new":
-        return {MAPS_ENV: "", SC2_KERNEL_ENV: ""}
-    return {MAPS_ENV: "torch", SC2_KERNEL_ENV: "int8" if amx_available() else "float32"}
+        return {MAPS_ENV: "", SC2_KERNEL_ENV: "", SC2_FITS_ENV: ""}
+    return {MAPS_ENV: "torch", SC2_KERNEL_ENV: "int8" if amx_available() else "float32",
+            SC2_FITS_ENV: "torch"}
 
 
 @contextmanager
@@ -75,11 +82,16 @@ def in_use() -> dict:
     import torch
 
     from integer_ros.model.sparse import kernels
-    from integer_ros.registration.sc2pcr.estimator import amx_available, sc2_kernel
+    from integer_ros.registration.sc2pcr.estimator import (
+        amx_available,
+        compiled_fits,
+        sc2_kernel,
+    )
 
     maps = kernels.default_backend()
     return {"cpu_model": cpu_model(), "amx": amx_available(),
             "onednn_max_isa": os.environ.get("ONEDNN_MAX_CPU_ISA", "native"),
             "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "kernel_maps": f"numba {kernels.VERSION}" if maps == "numba" else "pytorch",
-            "sc2_product": sc2_kernel(torch.device("cpu"))}
+            "sc2_product": sc2_kernel(torch.device("cpu")),
+            "sc2_fits": "compiled" if compiled_fits(torch.device("cpu")) else "torch"}

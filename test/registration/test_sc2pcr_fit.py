@@ -81,3 +81,24 @@ def test_suppression_in_a_crowd_and_among_equal_scores():
     assert torch.equal(got, _beaten(crowd, scores, 0.6))
     assert int((~got).sum()) == 1 and not got[torch.argmax(scores)]
     assert not fit_kernel.beaten(crowd[:10], torch.ones(10), 0.6).any()
+
+
+def test_the_estimate_is_the_same_with_torch_fits(monkeypatch):
+    """$INTEGER_ROS_SC2_FITS=torch (the bench's baseline) runs the torch seeds and fits:
+    the same pose and inliers as the compiled passes on a street-sized pair."""
+    from integer_ros.config import SC2PCRConfig
+    from integer_ros.registration.sc2pcr.estimator import SC2_FITS_ENV, compiled_fits, sc2pcr
+
+    src, tgt = correspondences(11, 1500)
+    cpu = torch.device("cpu")
+    assert compiled_fits(cpu)
+    fast = sc2pcr(src, tgt, SC2PCRConfig())
+    monkeypatch.setenv(SC2_FITS_ENV, "torch")
+    assert not compiled_fits(cpu)
+    slow = sc2pcr(src, tgt, SC2PCRConfig())
+    assert np.allclose(np.asarray(fast.T_target_source), np.asarray(slow.T_target_source),
+                       atol=1e-6)
+    assert abs(fast.num_inliers - slow.num_inliers) <= 1 and fast.num_inliers > 300
+    monkeypatch.setenv(SC2_FITS_ENV, "numba")
+    with pytest.raises(ValueError, match="INTEGER_ROS_SC2_FITS"):
+        compiled_fits(cpu)

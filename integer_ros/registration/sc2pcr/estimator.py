@@ -151,20 +151,20 @@ def _beaten(points: torch.Tensor, scores: torch.Tensor, radius: float) -> torch.
 
 
 def select_seeds(points: torch.Tensor, scores: torch.Tensor, radius: float,
-                 max_num: int) -> torch.Tensor:
-    """Non-maximum suppression: correspondences whose score is a local maximum (compiled
-    on the CPU where numba is: fit_kernel.beaten).
+                 max_num: int, compiled: bool = False) -> torch.Tensor:
+    """Non-maximum suppression: correspondences whose score is a local maximum.
 
     Args:
         points: ``(N, 3)`` source points of the correspondences (the NMS neighbourhood).
         scores: ``(N,)`` correspondence confidences.
         radius: NMS radius (m).
         max_num: at most this many seeds.
+        compiled: suppress in fit_kernel's compiled pass (CPU tensors, numba), else
+            by the torch grid; the same seeds.
 
     Returns:
         ``(S,) int64`` seed indices, ``S <= max_num``, by decreasing score.
     """
-    compiled = fit_kernel.AVAILABLE and points.device.type == "cpu"
     beaten = (fit_kernel.beaten(points.float(), scores.float(), radius) if compiled
               else _beaten(points, scores, radius))
     cand = torch.nonzero(~beaten)[:, 0]  # (C,)
@@ -177,6 +177,8 @@ def select_seeds(points: torch.Tensor, scores: torch.Tensor, radius: float,
 SC2_KERNELS = ("auto", "bits", "int8", "float32")
 # Which SC2 product runs; ``auto`` unless set (the bench sets it to compare them).
 SC2_KERNEL_ENV = "INTEGER_ROS_SC2_KERNEL"
+# The seeds' suppression and the hypotheses: compiled where numba is, or torch.
+SC2_FITS_ENV = "INTEGER_ROS_SC2_FITS"
 
 
 def amx_available() -> bool:
@@ -211,6 +213,15 @@ def sc2_kernel(device: torch.device) -> str:
     if wanted == "bits" and not bits.AVAILABLE:
         return "float32"
     return wanted
+
+
+def compiled_fits(device: torch.device) -> bool:
+    """Seeds and hypotheses in fit_kernel's compiled passes: on the CPU where numba is,
+    unless ``$INTEGER_ROS_SC2_FITS`` is ``torch`` (the bench's baseline sets it)."""
+    wanted = os.environ.get(SC2_FITS_ENV, "compiled").strip().lower() or "compiled"
+    if wanted not in ("compiled", "torch"):
+        raise ValueError(f"${SC2_FITS_ENV}={wanted!r}: use compiled or torch")
+    return device.type == "cpu" and fit_kernel.AVAILABLE and wanted == "compiled"
 
 
 def _hard_dtype(device: torch.device) -> torch.dtype:
@@ -362,7 +373,8 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     if kernel == "float32":
         hard = hard_compatibility_(soft)  # (N, N); soft is spent
     clock.lap("hard")
-    seeds = select_seeds(src, scores, cfg.nms_radius, max(1, int(n * cfg.seed_ratio)))  # (S,)
+    seeds = select_seeds(src, scores, cfg.nms_radius, max(1, int(n * cfg.seed_ratio)),
+                         compiled=compiled_fits(device))  # (S,)
     clock.lap("seeds")
     if col_bits is not None:  # compiled: stage-1 sets straight from the popcounts,
         with threads(torch.get_num_threads()):  # then stage 2 and weights per seed
@@ -374,10 +386,6 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
             members, weights = consensus_kernel.consensus(
                 src, tgt, seeds, first, cfg.k2, cfg.d_thr, cfg.power_iters,
                 cfg.power_tol)  # (S, k2) x2
-        clock.lap("consensus")
-        with threads(torch.get_num_threads()):  # fits and counts in one compiled pass
-            hyps, counts = fit_kernel.hypotheses(src, tgt, members, weights,
-                                                 cfg.inlier_threshold)  # (S, 4, 4), (S,)
     else:
         sc2 = second_order_compatibility(hard, seeds)  # (S, N)
         del soft, hard
@@ -387,8 +395,14 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
         src_sets, tgt_sets = _gather(src, members), _gather(tgt, members)  # (S, k2, 3)
         weights = consensus_weights(src_sets, tgt_sets, cfg.d_thr, cfg.power_iters,
                                     cfg.power_tol)  # (S, k2)
-        clock.lap("consensus")
-        hyps = weighted_kabsch(src_sets, tgt_sets, weights)  # (S, 4, 4)
+    clock.lap("consensus")
+    if compiled_fits(device):  # fits and counts in one compiled pass
+        with threads(torch.get_num_threads()):
+            hyps, counts = fit_kernel.hypotheses(src, tgt, members, weights,
+                                                 cfg.inlier_threshold)  # (S, 4, 4), (S,)
+    else:
+        hyps = weighted_kabsch(_gather(src, members), _gather(tgt, members),
+                               weights)  # (S, 4, 4)
         counts = count_inliers(hyps, src, tgt, cfg.inlier_threshold)  # (S,)
     best = hyps[torch.argmax(counts)]
     clock.lap("hypotheses")
