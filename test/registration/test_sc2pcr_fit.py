@@ -87,7 +87,12 @@ def test_the_estimate_is_the_same_with_torch_fits(monkeypatch):
     """$INTEGER_ROS_SC2_FITS=torch (the bench's baseline) runs the torch seeds and fits:
     the same pose and inliers as the compiled passes on a street-sized pair."""
     from integer_ros.config import SC2PCRConfig
-    from integer_ros.registration.sc2pcr.estimator import SC2_FITS_ENV, compiled_fits, sc2pcr
+    from integer_ros.registration.sc2pcr.estimator import (
+        SC2_FITS_ENV,
+        SC2_KERNEL_ENV,
+        compiled_fits,
+        sc2pcr,
+    )
 
     src, tgt = correspondences(11, 1500)
     cpu = torch.device("cpu")
@@ -99,6 +104,10 @@ def test_the_estimate_is_the_same_with_torch_fits(monkeypatch):
     assert np.allclose(np.asarray(fast.T_target_source), np.asarray(slow.T_target_source),
                        atol=1e-6)
     assert abs(fast.num_inliers - slow.num_inliers) <= 1 and fast.num_inliers > 300
+    monkeypatch.setenv(SC2_KERNEL_ENV, "float32")  # the bench's baseline: all torch
+    gemm = sc2pcr(src, tgt, SC2PCRConfig())
+    assert np.allclose(np.asarray(gemm.T_target_source), np.asarray(slow.T_target_source),
+                       atol=1e-6) and gemm.num_inliers == slow.num_inliers
     monkeypatch.setenv(SC2_FITS_ENV, "numba")
     with pytest.raises(ValueError, match="INTEGER_ROS_SC2_FITS"):
         compiled_fits(cpu)

@@ -376,6 +376,7 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     seeds = select_seeds(src, scores, cfg.nms_radius, max(1, int(n * cfg.seed_ratio)),
                          compiled=compiled_fits(device))  # (S,)
     clock.lap("seeds")
+    sets = None  # the consensus sets' points, where the torch weights gathered them
     if col_bits is not None:  # compiled: stage-1 sets straight from the popcounts,
         with threads(torch.get_num_threads()):  # then stage 2 and weights per seed
             # the seeds' rows are their columns (C is symmetric)
@@ -395,14 +396,16 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
         src_sets, tgt_sets = _gather(src, members), _gather(tgt, members)  # (S, k2, 3)
         weights = consensus_weights(src_sets, tgt_sets, cfg.d_thr, cfg.power_iters,
                                     cfg.power_tol)  # (S, k2)
+        sets = src_sets, tgt_sets
     clock.lap("consensus")
     if compiled_fits(device):  # fits and counts in one compiled pass
         with threads(torch.get_num_threads()):
             hyps, counts = fit_kernel.hypotheses(src, tgt, members, weights,
                                                  cfg.inlier_threshold)  # (S, 4, 4), (S,)
     else:
-        hyps = weighted_kabsch(_gather(src, members), _gather(tgt, members),
-                               weights)  # (S, 4, 4)
+        if sets is None:
+            sets = _gather(src, members), _gather(tgt, members)  # (S, k2, 3)
+        hyps = weighted_kabsch(*sets, weights)  # (S, 4, 4)
         counts = count_inliers(hyps, src, tgt, cfg.inlier_threshold)  # (S,)
     best = hyps[torch.argmax(counts)]
     clock.lap("hypotheses")
