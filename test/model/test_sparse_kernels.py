@@ -154,6 +154,39 @@ def test_conv_features_and_gradients_are_bit_identical(kind):
         assert torch.equal(got, want)
 
 
+@pytest.mark.parametrize("kind", ["k3", "down", "up"])
+@pytest.mark.parametrize("grad", [True, False])
+def test_compiled_row_add_is_index_add_bit_for_bit(kind, grad, monkeypatch):
+    """The taps' products summed by kernels.add_rows give index_add_'s values and
+    gradients exactly (the same additions in the same order), in training and inference."""
+    from integer_ros.model.sparse import conv as conv_mod
+
+    assert conv_mod._row_adder(torch.zeros(2, 2)) is conv_mod._compiled_add
+    assert conv_mod._row_adder(torch.zeros(2, 2, dtype=torch.float64)) is conv_mod._torch_add
+    torch.manual_seed(0)
+    conv = SparseConvTranspose3d(8, 6) if kind == "up" else SparseConv3d(
+        8, 6, 3, stride=2 if kind == "down" else 1)
+    lv = levels([lidar_like(5)], "numba")
+    src = lv[1] if kind == "up" else lv[0]
+    results = []
+    for adder in (None, conv_mod._torch_add):
+        if adder is not None:
+            monkeypatch.setattr(conv_mod, "_row_adder", lambda out: adder)
+        feats = torch.randn(len(src), 8, generator=torch.Generator().manual_seed(1),
+                            requires_grad=grad)
+        x = SparseTensor(feats, src.coords, src.level, src.cache)
+        with torch.set_grad_enabled(grad):
+            out = conv(x, lv[0]) if kind == "up" else conv(x)
+        if grad:
+            probe = torch.randn(out.feats.shape, generator=torch.Generator().manual_seed(2))
+            results.append((out.feats.detach(), *torch.autograd.grad(
+                (out.feats * probe).sum(), [feats, conv.weight])))
+        else:
+            results.append((out.feats,))
+    for got, want in zip(*results):
+        assert torch.equal(got, want)
+
+
 @pytest.mark.parametrize("kind", ["k5", "k3", "down"])
 @pytest.mark.parametrize("c_in", [1, 3])
 def test_table_conv_equals_gather_matmul(kind, c_in):

@@ -97,8 +97,9 @@ class _PairMatmul(torch.autograd.Function):
         else:
             out = (feats @ weight[identity_tap] if identity_tap is not None
                    else feats.new_zeros(m_out, weight.shape[2]))
+            add = _row_adder(out)
             for tap, i, o in pairs:
-                out.index_add_(0, o, feats.index_select(0, i) @ weight[tap])
+                add(out, o, feats.index_select(0, i) @ weight[tap])
         ctx.save_for_backward(feats, weight)
         ctx.pairs, ctx.identity_tap = pairs, identity_tap
         return out
@@ -115,13 +116,36 @@ class _PairMatmul(torch.autograd.Function):
                 grad_feats = grad_out @ weight[ctx.identity_tap].T
             if need_weight:
                 grad_weight[ctx.identity_tap] = feats.T @ grad_out
+        add = _row_adder(grad_feats) if need_feats else None
         for tap, i, o in ctx.pairs:
             g = grad_out.index_select(0, o)  # (P, C_out): gathered once for both grads
             if need_feats:
-                grad_feats.index_add_(0, i, g @ weight[tap].T)
+                add(grad_feats, i, g @ weight[tap].T)
             if need_weight:
                 grad_weight[tap] = feats.index_select(0, i).T @ g
         return grad_feats, grad_weight, None, None, None, None
+
+
+def _torch_add(out: torch.Tensor, rows: torch.Tensor, src: torch.Tensor) -> None:
+    out.index_add_(0, rows, src)
+
+
+def _compiled_add(out: torch.Tensor, rows: torch.Tensor, src: torch.Tensor) -> None:
+    from integer_ros.model.sparse import kernels
+
+    kernels.add_rows(out.numpy(), rows.numpy(), src.contiguous().numpy())
+
+
+def _row_adder(out: torch.Tensor):
+    """How a tap's products are summed into ``out``'s rows: the compiled row add (the
+    same sums as ``index_add_``, bit for bit) for a contiguous float32 CPU tensor where
+    the compiled maps are in use, else ``index_add_``."""
+    from integer_ros.model.sparse import kernels
+
+    if (out.device.type == "cpu" and out.dtype == torch.float32 and out.is_contiguous()
+            and kernels.default_backend() == "numba"):
+        return _compiled_add
+    return _torch_add
 
 
 def _stacked_pair_sum(feats: torch.Tensor, weight: torch.Tensor, pairs: Pairs,
