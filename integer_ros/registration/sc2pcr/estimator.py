@@ -373,8 +373,9 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     if kernel == "float32":
         hard = hard_compatibility_(soft)  # (N, N); soft is spent
     clock.lap("hard")
+    fits = compiled_fits(device)  # the seeds and the hypotheses both, once per estimate
     seeds = select_seeds(src, scores, cfg.nms_radius, max(1, int(n * cfg.seed_ratio)),
-                         compiled=compiled_fits(device))  # (S,)
+                         compiled=fits)  # (S,)
     clock.lap("seeds")
     sets = None  # the consensus sets' points, where the torch weights gathered them
     if col_bits is not None:  # compiled: stage-1 sets straight from the popcounts,
@@ -398,7 +399,7 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
                                     cfg.power_tol)  # (S, k2)
         sets = src_sets, tgt_sets
     clock.lap("consensus")
-    if compiled_fits(device):  # fits and counts in one compiled pass
+    if fits:  # fits and counts in one compiled pass
         with threads(torch.get_num_threads()):
             hyps, counts = fit_kernel.hypotheses(src, tgt, members, weights,
                                                  cfg.inlier_threshold)  # (S, 4, 4), (S,)
