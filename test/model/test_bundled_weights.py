@@ -35,19 +35,18 @@ def _rz(deg: float) -> np.ndarray:
                     np.float32)
 
 
-def _turned_agreement(name: str, points: np.ndarray, deg: float) -> float:
+def _turned_agreement(model, upright: np.ndarray, points: np.ndarray, deg: float) -> float:
     """Mean cosine between a network's descriptors of the scan turned by ``deg`` about z
-    and of the upright voxel each turned voxel's point lies in (0.5 m voxels)."""
+    and ``upright``'s (its descriptors of the upright scan) of the voxel each turned
+    voxel's point lies in (0.5 m voxels)."""
     from integer_ros.model.sparse.tensor import from_points
     from integer_ros.train.distill import teacher_rows
 
-    model, _ = model_from_checkpoint(resolve_checkpoint(name), "cpu")
     turned = points @ _rz(deg).T
     rows = teacher_rows(points, from_points([turned], 0.5).point_index[0], 0.5)
-    upright = extract_features(model, points, 0.5)[1][rows]
     described = extract_features(model, turned, 0.5)[1]
     assert len(rows) == len(described) > 1000
-    return float((described * upright).sum(1).mean())
+    return float((described * upright[rows]).sum(1).mean())
 
 
 def test_turned50_describes_a_turned_scan_as_upright_and_coarse50_does_not():
@@ -57,6 +56,11 @@ def test_turned50_describes_a_turned_scan_as_upright_and_coarse50_does_not():
                                  "sensor.preset=hdl32", "seed=5"])
     (_, _, points), = list(iter_scans(cfg, [0]))
     points = np.ascontiguousarray(points[:, :3], dtype=np.float32)
+    nets = {}  # each network loaded, and the upright scan described, once
+    for name in ("turned50", "coarse50"):
+        model, _ = model_from_checkpoint(resolve_checkpoint(name), "cpu")
+        nets[name] = model, extract_features(model, points, 0.5)[1]
     for deg in (90.0, 135.0):
-        turned, upright_only = (_turned_agreement(n, points, deg) for n in ("turned50", "coarse50"))
+        turned, upright_only = (_turned_agreement(*nets[n], points, deg)
+                                for n in ("turned50", "coarse50"))
         assert turned > 0.95 and upright_only < 0.85, (deg, turned, upright_only)
