@@ -2,12 +2,13 @@
 
 Two sets are timed side by side where ``--baseline`` asks for it:
 
-  new       kernel maps and voxelisation in numba (model/sparse/kernels.py); the SC2
+  new       kernel maps and voxelisation in numba (model/sparse/kernels.py); the
+            matches' best columns compiled (registration/match_kernel.py); the SC2
             product as int8 GEMM where AMX is, else packed-bit popcounts (sc2pcr/bits.py);
             the seeds and hypotheses compiled (sc2pcr/fit_kernel.py)
-  baseline  the pure-PyTorch maps and voxelisation; the SC2 product as int8 GEMM where
-            AMX is, else the float32 GEMM; torch seeds and fits (the implementation
-            before the compiled kernels)
+  baseline  the pure-PyTorch maps and voxelisation; torch.max for the best columns; the
+            SC2 product as int8 GEMM where AMX is, else the float32 GEMM; torch seeds and
+            fits (the implementation before the compiled kernels)
 
 ``--cpu-isa`` caps oneDNN and MKL at an instruction set before torch loads (e.g. ``avx2``
 on an AMX machine measures what a CPU without AMX gets) and then also keeps the SC2
@@ -48,6 +49,7 @@ def cpu_model() -> str:
 
 def _variant_env(variant: str) -> dict[str, str]:
     from integer_ros.model.sparse.kernels import ENV as MAPS_ENV
+    from integer_ros.registration.match_kernel import ENV as MATCH_ENV
     from integer_ros.registration.sc2pcr.estimator import (
         SC2_FITS_ENV,
         SC2_KERNEL_ENV,
@@ -55,9 +57,9 @@ def _variant_env(variant: str) -> dict[str, str]:
     )
 
     if variant == "new":
-        return {MAPS_ENV: "", SC2_KERNEL_ENV: "", SC2_FITS_ENV: ""}
-    return {MAPS_ENV: "torch", SC2_KERNEL_ENV: "int8" if amx_available() else "float32",
-            SC2_FITS_ENV: "torch"}
+        return {MAPS_ENV: "", MATCH_ENV: "", SC2_KERNEL_ENV: "", SC2_FITS_ENV: ""}
+    return {MAPS_ENV: "torch", MATCH_ENV: "torch",
+            SC2_KERNEL_ENV: "int8" if amx_available() else "float32", SC2_FITS_ENV: "torch"}
 
 
 @contextmanager
@@ -82,6 +84,7 @@ def in_use() -> dict:
     import torch
 
     from integer_ros.model.sparse import kernels
+    from integer_ros.registration import match_kernel
     from integer_ros.registration.sc2pcr.estimator import (
         amx_available,
         compiled_fits,
@@ -93,5 +96,7 @@ def in_use() -> dict:
             "onednn_max_isa": os.environ.get("ONEDNN_MAX_CPU_ISA", "native"),
             "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "kernel_maps": f"numba {kernels.VERSION}" if maps == "numba" else "pytorch",
+            "match_argmax": ("compiled" if match_kernel.compiled(torch.zeros(1, 1))
+                             else "torch"),
             "sc2_product": sc2_kernel(torch.device("cpu")),
             "sc2_fits": "compiled" if compiled_fits(torch.device("cpu")) else "torch"}

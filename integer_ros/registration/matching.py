@@ -6,9 +6,10 @@ similarity; FPFH histograms are not normalised and are matched by plain L2 dista
 
 The similarity matrix of 5000 x 30000 points would need 600 MB at once, so it is built
 in row chunks of bounded size and reduced to the best candidates chunk by chunk.  A chunk
-of 8 MB stays in the last-level cache between the matmul that writes it and the top-k
-that reads it: 5000 x 5000 matches 1.7x faster than with 64 MB chunks, and each row's
-scores, hence the matches, do not depend on the chunk size.
+of 2 MB stays in the caches between the matmul that writes it and the pass that reads
+it: at one thread the register node's 1500 x 1500 matches take 5.7 ms instead of 8.6
+with 8 MB chunks (5000 x 5000: 1.7x faster with 8 MB chunks than with 64 MB), and each
+row's scores, hence the matches, do not depend on the chunk size.
 """
 
 from __future__ import annotations
@@ -16,10 +17,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from integer_ros.registration.match_kernel import best_columns
+
 MATCH_MODES = ("one_way", "mutual", "topk")
 
-# Upper bound on the elements of one (rows, M) similarity chunk: 2M floats = 8 MB.
-_CHUNK_ELEMENTS = 1 << 21
+# Upper bound on the elements of one (rows, M) similarity chunk: 512k floats = 2 MB.
+_CHUNK_ELEMENTS = 1 << 19
 
 
 def sample_indices(n: int, num: int, seed: int | torch.Generator = 0,
@@ -71,8 +74,8 @@ def _nearest(query: torch.Tensor, base: torch.Tensor, k: int) -> tuple[torch.Ten
         q = query[start:start + rows]  # (n, C)
         score = query_aug[start:start + rows] @ base_aug.T  # (n, M)
         # k = 1: max is 2.4x faster than topk here (5000 x 5000, 2 threads) and picks
-        # the same row (the first of equal maxima)
-        idx = (score.max(dim=1, keepdim=True).indices if k == 1
+        # the same row (the first of equal maxima); match_kernel finds that row faster
+        idx = (best_columns(score) if k == 1
                else torch.topk(score, k, dim=1).indices)  # (n, k)
         # The exact distance of the few chosen pairs, not the expanded one.
         picked = base.index_select(0, idx.reshape(-1)).view(*idx.shape, -1)  # (n, k, C)

@@ -252,6 +252,7 @@ def test_sc2pcr_section_baseline_column_and_thread_list(tmp_path, capsys):
     m = data["machine"]
     assert m["cpu"] and m["sc2_product"] in ("bits", "int8", "float32")
     assert m["kernel_maps"].startswith(("numba", "pytorch"))
+    assert m["match_argmax"] in ("compiled", "torch") and "match_argmax" in text
     assert "sc2_product" in text and "[sc2pcr] 2 threads" in text
 
 

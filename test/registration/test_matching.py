@@ -5,6 +5,7 @@ import pytest
 import torch
 
 import integer_ros.registration.matching as matching
+from integer_ros.registration import match_kernel
 from integer_ros.registration.matching import match_features, match_features_np, sample_indices
 
 
@@ -130,3 +131,58 @@ def test_empty_and_bad_input():
         match_features(feats, torch.ones(3, 16))
     with pytest.raises(ValueError, match="topk"):
         match_features(feats, feats, mode="topk", topk=0)
+
+
+# ----------------------------------------------------------------- the compiled best column
+
+needs_numba = pytest.mark.skipif(not match_kernel.AVAILABLE, reason="numba is not installed")
+
+
+@needs_numba
+def test_compiled_best_column_is_torch_max_among_ties_and_nans(monkeypatch):
+    """The first column of each row's maximum, as torch.max returns it: rows with tied
+    maxima (repeated columns), a NaN row, -inf rows, a single column."""
+    rng = np.random.default_rng(7)
+    scores = torch.from_numpy(rng.normal(size=(400, 300)).astype(np.float32))
+    scores[:, 200:250] = scores[:, 10:60]  # every row's best may be tied further right
+    scores[5, 17] = scores[5, 3] = 99.0  # tie: 3 comes first
+    scores[6] = float("-inf")
+    scores[7, 40], scores[7, 90] = float("nan"), float("nan")
+    scores[8] = 0.0
+    scores[8, 150] = -0.0
+    assert match_kernel.compiled(scores)
+    got = match_kernel.best_columns(scores)
+    assert got.shape == (400, 1) and got.dtype == torch.int64
+    assert torch.equal(got, scores.max(dim=1, keepdim=True).indices)
+    assert got[5, 0] == 3 and got[7, 0] == 40
+    single = torch.from_numpy(rng.normal(size=(9, 1)).astype(np.float32))
+    assert torch.equal(match_kernel.best_columns(single), torch.zeros(9, 1, dtype=torch.int64))
+    monkeypatch.setenv(match_kernel.ENV, "torch")
+    assert not match_kernel.compiled(scores)
+    assert torch.equal(match_kernel.best_columns(scores), got)
+
+
+@needs_numba
+def test_compiled_and_torch_matching_agree(monkeypatch):
+    """Whole matches, one-way and mutual, the register node's size and the CLI's."""
+    rng = np.random.default_rng(8)
+    for n, m in ((1500, 1500), (5000, 2000)):
+        src, tgt = random_feats(rng, n), random_feats(rng, m)
+        for mode in ("one_way", "mutual"):
+            monkeypatch.setenv(match_kernel.ENV, "compiled")
+            compiled = match_features(src, tgt, mode=mode)
+            monkeypatch.setenv(match_kernel.ENV, "torch")
+            reference = match_features(src, tgt, mode=mode)
+            for a, b in zip(compiled, reference):
+                assert torch.equal(a, b)
+
+
+def test_the_compiled_best_column_stays_out_of_what_it_cannot_take(monkeypatch):
+    scores = torch.randn(4, 5)
+    assert not match_kernel.compiled(scores.double())
+    assert not match_kernel.compiled(scores.T)  # not contiguous
+    assert not match_kernel.compiled(scores.clone().requires_grad_())
+    assert torch.equal(match_kernel.best_columns(scores.T), scores.T.max(dim=1, keepdim=True).indices)
+    monkeypatch.setenv(match_kernel.ENV, "fast")
+    with pytest.raises(ValueError, match="INTEGER_ROS_MATCH_ARGMAX"):
+        match_kernel.compiled(scores)
