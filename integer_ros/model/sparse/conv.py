@@ -97,9 +97,11 @@ class _PairMatmul(torch.autograd.Function):
         else:
             out = (feats @ weight[identity_tap] if identity_tap is not None
                    else feats.new_zeros(m_out, weight.shape[2]))
-            add = _row_adder(out)
-            for tap, i, o in pairs:
-                add(out, o, feats.index_select(0, i) @ weight[tap])
+            if _row_adder(out) is _compiled_add:
+                _compiled_taps(out, feats, weight, pairs)
+            else:
+                for tap, i, o in pairs:
+                    out.index_add_(0, o, feats.index_select(0, i) @ weight[tap])
         ctx.save_for_backward(feats, weight)
         ctx.pairs, ctx.identity_tap = pairs, identity_tap
         return out
@@ -134,6 +136,26 @@ def _compiled_add(out: torch.Tensor, rows: torch.Tensor, src: torch.Tensor) -> N
     from integer_ros.model.sparse import kernels
 
     kernels.add_rows(out.numpy(), rows.numpy(), src.contiguous().numpy())
+
+
+def _compiled_taps(out: torch.Tensor, feats: torch.Tensor, weight: torch.Tensor,
+                   pairs: Pairs) -> None:
+    """``out[o] += feats[i] @ weight[tap]`` tap by tap, each product written into one
+    buffer and added by :func:`kernels.add_rows`: the sums of ``index_add_``, bit for bit,
+    with the numpy views of the buffer, ``out`` and the output rows made once per conv
+    rather than once per tap (~530 taps a describe)."""
+    from integer_ros.model.sparse import kernels
+
+    if not pairs:
+        return
+    rows = pairs.rows_np() if isinstance(pairs, Pairs) else [o.numpy() for _, _, o in pairs]
+    taps = weight.unbind(0)
+    buf = out.new_empty(max(len(r) for r in rows), out.shape[1])
+    buf_np, out_np = buf.numpy(), out.numpy()
+    for (tap, i, _), o in zip(pairs, rows):
+        n = len(o)
+        torch.mm(feats.index_select(0, i), taps[tap], out=buf[:n])
+        kernels.add_rows(out_np, o, buf_np[:n])
 
 
 def _row_adder(out: torch.Tensor):
