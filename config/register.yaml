@@ -16,7 +16,7 @@
       num_threads: 1            # per stage: node.pipeline runs two (integer_ros/config.py)
       parallel_pair: true       # pair mode: the two scans described at once, one core each
     matching:
-      num_samples: 1500         # the CLI's pairs 5-50 m apart take 5000 (integer_ros/config.py)
+      num_samples: 1200         # the CLI's pairs 5-50 m apart take 5000 (integer_ros/config.py)
       mode: one_way
       topk: 2
     sc2pcr:

@@ -501,13 +501,14 @@ class RegisterNodeConfig(RegistratorConfig):
     # pairs up to 50 m apart
     data: DataConfig = field(default_factory=lambda: DataConfig(voxel_size=0.5,
                                                                 max_range=40.0))
-    # 1500 samples, not the CLI's 5000 (the paper's protocol for pairs 5-50 m apart):
+    # 1200 samples, not the CLI's 5000 (the paper's protocol for pairs 5-50 m apart):
     # scans 0-4 m apart register as reliably (306 pairs of the validation drives 06 + 07,
-    # coarse student at 0.4 m: RR 100 % at 1500 and 2000, RTE 7.6 cm against 6.9; 1000:
-    # 8.1), and registering takes ~55 ms in the node instead of ~88 at 2000
-    matching: MatchingConfig = field(default_factory=lambda: MatchingConfig(num_samples=1500))
-    # auto's inlier bar scaled with the samples (100 of 5000 -> 30 of 1500: the same
-    # inlier ratio).  At 100 a scan 4-8 scans behind its target (a replay at 10 Hz that
+    # coarse50: RR 100 % at 1000, 1200 and 1500, RTE 8.6 / 7.9 / 7.7 cm; the wide-FOV
+    # hand-held set 10.4 / 8.8 / 8.0), and registering takes ~26 ms in the node instead
+    # of ~34 at 1500 (docs/RESULTS.md, "The register node at 10 Hz")
+    matching: MatchingConfig = field(default_factory=lambda: MatchingConfig(num_samples=1200))
+    # auto's inlier bar: the CLI's 100 of 5000 at the inlier ratio of 1500 samples, kept
+    # at 1200 (the real sample bag's pairs have 150-460 inliers there).  At 100 a scan 4-8 scans behind its target (a replay at 10 Hz that
     # drops some) called FPFH on most pairs of the sample bag and fell further behind
     # (docs/RESULTS.md, "The register node at 10 Hz")
     registration: RegistrationConfig = field(
