@@ -7,7 +7,7 @@ Methods (all through :class:`~integer_ros.registration.registrator.Registrator`,
   fpfh+sc2pcr     FPFH + SC2-PCR
   learned+sc2pcr  the student network (shipped weights, else random: see ``weights``)
   register node   the register node's registrator (``RegisterNodeConfig``: the coarse50
-                  student, 1500 samples, the 40 m crop, ``auto``) at its own torch thread
+                  student, 1200 samples, the 40 m crop, ``auto``) at its own torch thread
                   count (``model.num_threads``, one per stage; the pair's two scans
                   described at once, ``model.parallel_pair``); the bench's is restored
   node, in turn   the same with ``model.parallel_pair: false``: the scans one after the other

@@ -3,7 +3,7 @@
 The register node's own loop without DDS: consecutive scans (real KITTI when present,
 there and back through the sequence so that neighbours stay neighbours), each described
 once and registered onto the one before, with the node's settings (``RegisterNodeConfig``:
-the coarse50 student, 1500 samples, the 40 m crop, ``auto``) and the network of ``--weights``
+the coarse50 student, 1200 samples, the 40 m crop, ``auto``) and the network of ``--weights``
 (first entry, at the voxel size its checkpoint records) when given. Three ways, one after the other in each of ``--repeats`` rounds:
 
   in turn, 1 thread    ``node.pipeline: false``: one thread describes, then registers

@@ -2,7 +2,7 @@
 
 1. offline evaluation of the sample bag by the paper's protocol (distance bins);
 2. live replay of the same bag through a real register node over DDS (loopback), with the
-   node's defaults (RegisterNodeConfig: the coarse50 student, 1500 samples, 40 m, pipelined),
+   node's defaults (RegisterNodeConfig: the coarse50 student, 1200 samples, 40 m, pipelined),
    which prints the per-pair table of consecutive scans and the live latency.
 Both use bundled weights (the CLI's shipped ones offline; the FPFH fallback when none are
 installed) and write timestamped results folders with plots.
