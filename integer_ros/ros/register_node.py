@@ -42,7 +42,7 @@ from integer_ros.registration.odometry import (
 )
 from integer_ros.ros import input_qos as qos_rules
 from integer_ros.ros.frames import BaseFrame, StaticTree, transform_from_xyz_rpy
-from integer_ros.ros.heap import trim_heap
+from integer_ros.ros.heap import GcPauses, trim_heap
 from integer_ros.ros.msgs import (
     cloud_from_msg,
     diagnostic_array,
@@ -148,6 +148,7 @@ class RegisterNode(LoopNode, Node):
         self.tracker = OdometryTracker(KeyframePolicy(n.keyframe_distance, n.keyframe_time))
         self.pairer = StampPairer(round(n.pair_slop * 1e9))
         self.stats = RollingStats()
+        self._gc = GcPauses()  # the collector's pauses, for the diagnostics
         self.counts: Counter[str] = Counter()
         self._period_counts: Counter[str] = Counter()  # since the last diagnostics message
         self._count_lock = threading.Lock()  # callbacks, worker and timer all count
@@ -391,6 +392,7 @@ class RegisterNode(LoopNode, Node):
     # ------------------------------------------------------------------ worker
     def _work(self) -> None:
         self._handled = 0
+        self._gc.reset()  # the scans' collections, not the start-up's (run_node's freeze)
         while not self._stop.is_set():
             item = self._next_item()
             if item is None:
@@ -747,6 +749,8 @@ class RegisterNode(LoopNode, Node):
             "tf": self._tf_state(), "deskewed_scans": c["deskewed"],
             "extrinsic": self._extrinsic_state(),
             "waiting_for_extrinsic": c["waiting_for_extrinsic"],
+            "gc_full_collections": self._gc.full_collections,
+            "gc_pause_max_ms": f"{self._gc.max_ms:.1f}",
         }
         inl = self.stats.summary("inliers")
         values["inliers_median"] = f"{inl['median']:.0f}"
@@ -767,6 +771,7 @@ class RegisterNode(LoopNode, Node):
         self._join_worker(timeout=30.0)
         if self._describer is not None:
             self._describer.join(timeout=30.0)
+        self._gc.close()
         super().destroy_node()
 
 

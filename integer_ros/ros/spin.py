@@ -27,6 +27,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from integer_ros.errors import IntegerRosError
+from integer_ros.ros.heap import freeze_survivors
 
 
 class LoopNode:
@@ -93,6 +94,7 @@ def run_node(make_node: Callable[..., Node], name: str, args: list[str] | None =
     try:
         with _stop_on_signals(stop, enabled=main_loop):
             node = make_node(worker_thread=False) if main_loop else make_node()
+            freeze_survivors()  # no full collection rescans the start-up's objects: heap.py
             threads = getattr(node, "executor_threads", threads)
             executor = make_executor(threads)
             node.get_logger().info(f"callbacks run on a {type(executor).__name__}"

@@ -263,7 +263,8 @@ def finish(opts: SoakOptions, rec, n: int) -> dict:
     rec.wait_diagnostics(rec.diagnostics_count, 5.0)  # one more: counted after processing
     d = run.diagnostics
     keys = (("scans_received", "dropped_scans", "bad_messages", "registrations", "converged",
-             "not_converged", "worker_errors") if opts.node == "register" else
+             "not_converged", "worker_errors", "gc_full_collections", "gc_pause_max_ms")
+            if opts.node == "register" else
             ("scans_received", "bad_messages", "steps", "checkpoints_written", "rejections",
              "announcements", "buffer_scans", "evicted_scans", "worker_errors"))
     counts = ({"sent": len(run.sent), "answered": len(run.answered()), "timeouts": run.timeouts}

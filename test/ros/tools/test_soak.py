@@ -39,6 +39,8 @@ def test_short_register_soak_reports_real_figures(tiny_bag, tmp_path, capsys):
     assert c["timeouts"] == 0 and c["dropped_scans"] == 0 and c["bad_messages"] == 0
     assert c["registrations"] == SCANS - 1 and c["worker_errors"] == 0
     assert c["node_exit_code"] == 0
+    # the collector's figures from the node's diagnostics (heap.GcPauses)
+    assert isinstance(c["gc_full_collections"], int) and float(c["gc_pause_max_ms"]) >= 0.0
     samples = report["samples"]
     assert [s["scans"] for s in samples] == list(range(0, SCANS + 1, 2))
     assert all(s["rss_kb"] > 50_000 and s["hwm_kb"] >= s["rss_kb"] for s in samples)
