@@ -1,4 +1,4 @@
-"""The heaps of long-running nodes: the C heap's free pages and Python's collector (pure, no rclpy).
+"""The heaps of long-running nodes: the C heap's free pages and Python's collector (no rclpy).
 
 A node registers thousands of scans of varying size; glibc keeps the freed blocks of its
 arenas, so the resident size wanders by tens of MiB with no live allocation behind it
