@@ -508,8 +508,9 @@ class RegisterNodeConfig(RegistratorConfig):
     # of ~34 at 1500 (docs/RESULTS.md, "The register node at 10 Hz")
     matching: MatchingConfig = field(default_factory=lambda: MatchingConfig(num_samples=1200))
     # auto's inlier bar: the CLI's 100 of 5000 at the inlier ratio of 1500 samples, kept
-    # at 1200 (the real sample bag's pairs have 150-460 inliers there).  At 100 a scan 4-8 scans behind its target (a replay at 10 Hz that
-    # drops some) called FPFH on most pairs of the sample bag and fell further behind
+    # at 1200 (the sample bag's consecutive pairs: 159-336 inliers at 1200, 233-463 at
+    # 1500).  At 100 a scan 4-8 scans behind its target (a replay at 10 Hz that drops
+    # some) called FPFH on most pairs of the sample bag and fell further behind
     # (docs/RESULTS.md, "The register node at 10 Hz")
     registration: RegistrationConfig = field(
         default_factory=lambda: RegistrationConfig(auto_min_inliers=30))

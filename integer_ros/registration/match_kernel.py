@@ -48,7 +48,8 @@ if AVAILABLE:
 
 def compiled(scores: torch.Tensor) -> bool:
     """Whether :func:`best_columns` runs the compiled walk for ``scores``: a contiguous
-    float32 CPU matrix outside autograd, numba importable and ``$INTEGER_ROS_MATCH_ARGMAX`` not ``torch``."""
+    float32 CPU matrix outside autograd, numba importable and ``$INTEGER_ROS_MATCH_ARGMAX``
+    not ``torch``."""
     wanted = os.environ.get(ENV, "compiled").strip().lower() or "compiled"
     if wanted not in ("compiled", "torch"):
         raise ValueError(f"${ENV}={wanted!r}: use compiled or torch")

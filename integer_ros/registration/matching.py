@@ -8,8 +8,8 @@ The similarity matrix of 5000 x 30000 points would need 600 MB at once, so it is
 in row chunks of bounded size and reduced to the best candidates chunk by chunk.  A chunk
 of 2 MB stays in the caches between the matmul that writes it and the pass that reads
 it: at one thread the register node's 1500 x 1500 matches take 5.7 ms instead of 8.6
-with 8 MB chunks (5000 x 5000: 1.7x faster with 8 MB chunks than with 64 MB), and each
-row's scores, hence the matches, do not depend on the chunk size.
+with 8 MB chunks, the CLI's 5000 x 5000 52 instead of 61 (60 and 67 at two threads),
+and each row's scores, hence the matches, do not depend on the chunk size.
 """
 
 from __future__ import annotations
