@@ -140,21 +140,26 @@ def _compiled_add(out: torch.Tensor, rows: torch.Tensor, src: torch.Tensor) -> N
 
 def _compiled_taps(out: torch.Tensor, feats: torch.Tensor, weight: torch.Tensor,
                    pairs: Pairs) -> None:
-    """``out[o] += feats[i] @ weight[tap]`` tap by tap, each product written into one
-    buffer and added by :func:`kernels.add_rows`: the sums of ``index_add_``, bit for bit,
-    with the numpy views of the buffer, ``out`` and the output rows made once per conv
-    rather than once per tap (~530 taps a describe)."""
+    """``out[o] += feats[i] @ weight[tap]`` tap by tap: each tap's rows gathered into one
+    buffer (:func:`kernels.gather_rows`), their product written into another and added by
+    :func:`kernels.add_rows`: the sums of ``index_add_``, bit for bit, with the buffers
+    and the numpy views of the rows made once per conv or per ``Pairs`` rather than once
+    per tap (~530 taps a describe)."""
     from integer_ros.model.sparse import kernels
 
     if not pairs:
         return
-    rows = pairs.rows_np() if isinstance(pairs, Pairs) else [o.numpy() for _, _, o in pairs]
+    rows = (pairs.numpy_rows() if isinstance(pairs, Pairs)
+            else [(i.numpy(), o.numpy()) for _, i, o in pairs])
     taps = weight.unbind(0)
-    buf = out.new_empty(max(len(r) for r in rows), out.shape[1])
+    most = max(len(o) for _, o in rows)
+    gathered, buf = feats.new_empty(most, feats.shape[1]), out.new_empty(most, out.shape[1])
+    src_np, gathered_np = feats.detach().contiguous().numpy(), gathered.numpy()
     buf_np, out_np = buf.numpy(), out.numpy()
-    for (tap, i, _), o in zip(pairs, rows):
+    for (tap, _, _), (i, o) in zip(pairs, rows):
         n = len(o)
-        torch.mm(feats.index_select(0, i), taps[tap], out=buf[:n])
+        kernels.gather_rows(src_np, i, gathered_np[:n])
+        torch.mm(gathered[:n], taps[tap], out=buf[:n])
         kernels.add_rows(out_np, o, buf_np[:n])
 
 

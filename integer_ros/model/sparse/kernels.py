@@ -548,6 +548,22 @@ def add_rows(out: np.ndarray, rows: np.ndarray, src: np.ndarray) -> None:
     _add_rows(out, rows, src)
 
 
+@_jit
+def _gather_rows(src: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
+    width = src.shape[1]
+    for p in range(rows.shape[0]):
+        r = rows[p]
+        for c in range(width):
+            out[p, c] = src[r, c]
+
+
+def gather_rows(src: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
+    """``out[p] = src[rows[p]]`` for every ``p``, in place: ``index_select``'s copy into a
+    buffer the caller keeps (a sparse conv's tap gathers ~530 times a describe; most of
+    ``index_select``'s time on a tap's rows is its call)."""
+    _gather_rows(src, rows, out)
+
+
 def warm_up() -> None:
     """Compile (or load from the disk cache) every kernel on a tiny input.
 
@@ -572,6 +588,8 @@ def warm_up() -> None:
     csr_structure(outs, counts, 3)
     add_rows(np.zeros((2, 2), np.float32), np.array([1, 1], np.int64),
              np.ones((2, 2), np.float32))
+    gather_rows(np.ones((2, 2), np.float32), np.array([1, 1], np.int64),
+                np.zeros((2, 2), np.float32))
     table_conv(np.ones((2, 1), np.float32), np.ones((2, 1, 2), np.float32),
                np.array([[0, 2], [1, 0]], np.int64))
     restrict(dc, di, do, np.arange(2), np.arange(3))

@@ -56,20 +56,20 @@ class Pairs(list):
     taps in list order.
     """
 
-    __slots__ = ("_sums", "_flat", "_rows_np", "compiled")
+    __slots__ = ("_sums", "_flat", "_numpy_rows", "compiled")
 
     def __init__(self, entries=(), compiled: bool = False) -> None:
         super().__init__(entries)
         self._sums: dict[tuple, torch.Tensor] = {}
         self._flat: tuple | None = None
-        self._rows_np: list[np.ndarray] | None = None
+        self._numpy_rows: list[tuple[np.ndarray, np.ndarray]] | None = None
         self.compiled = compiled  # the CSR is built by the compiled kernel
 
-    def rows_np(self) -> list[np.ndarray]:
-        """Each entry's output rows as a numpy view (CPU int64), made once."""
-        if self._rows_np is None:
-            self._rows_np = [o.numpy() for _, _, o in self]
-        return self._rows_np
+    def numpy_rows(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Each entry's ``(input rows, output rows)`` as numpy views (CPU int64), made once."""
+        if self._numpy_rows is None:
+            self._numpy_rows = [(i.numpy(), o.numpy()) for _, i, o in self]
+        return self._numpy_rows
 
     def flat(self) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray]:
         """``(taps, counts, ins, outs)``: the entries' rows concatenated (CPU numpy int64),
