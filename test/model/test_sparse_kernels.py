@@ -154,6 +154,20 @@ def test_conv_features_and_gradients_are_bit_identical(kind):
         assert torch.equal(got, want)
 
 
+def test_compiled_gather_is_index_select_into_a_kept_buffer():
+    """kernels.gather_rows copies the rows index_select takes, repeats and all, into the
+    head of a larger buffer and leaves the rest of it alone."""
+    from integer_ros.model.sparse import kernels
+
+    rng = np.random.default_rng(3)
+    src = rng.normal(size=(50, 7)).astype(np.float32)
+    rows = rng.integers(0, 50, 120).astype(np.int64)
+    buf = np.full((200, 7), -1.0, np.float32)
+    kernels.gather_rows(src, rows, buf[:120])
+    want = torch.from_numpy(src).index_select(0, torch.from_numpy(rows)).numpy()
+    assert np.array_equal(buf[:120], want) and (buf[120:] == -1.0).all()
+
+
 @pytest.mark.parametrize("kind", ["k3", "down", "up"])
 @pytest.mark.parametrize("grad", [True, False])
 def test_compiled_row_add_is_index_add_bit_for_bit(kind, grad, monkeypatch):
