@@ -107,6 +107,15 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray,
     return points[first], first
 
 
+def warm_up() -> None:
+    """Compile (or load from the disk cache) the crop for the layouts a scan comes in:
+    contiguous ``(N, 3)`` rows and the ``(N, 3)`` view of wider rows (x, y, z, intensity)."""
+    rows = np.zeros((4, 4), np.float32)
+    rows[:, 0] = 5.0
+    prepare_points(rows[:, :3].copy(), 1.0, 10.0, 10)
+    prepare_points(rows[:, :3], 1.0, 10.0, 10)
+
+
 def prepare_points(points: np.ndarray, min_range: float, max_range: float,
                    max_points: int, seed: int = 0) -> np.ndarray:
     """Finite, range-cropped, capped ``(N, 3) float32`` copy of ``points``."""

@@ -156,10 +156,11 @@ class Registrator:
         """Compile (or load from numba's disk cache) the compiled kernels now, so that a
         long-running caller's first scan does not pay for it (seconds on a new machine)."""
         from integer_ros.model.sparse import kernels
-        from integer_ros.registration import match_kernel, neighbourhood
+        from integer_ros.registration import match_kernel, neighbourhood, preprocess
         from integer_ros.registration.sc2pcr import bits, consensus_kernel, fit_kernel, upper
 
         kernels.warm_up()
+        preprocess.warm_up()
         neighbourhood.warm_up()
         match_kernel.warm_up()
         bits.warm_up()

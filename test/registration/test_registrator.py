@@ -234,3 +234,54 @@ def test_the_constraint_ratio_is_measured_once_when_two_threads_read_it(sim_pair
         r.join()
     assert len(calls) == 1 and len(values) == 2 and values[0] == values[1] > 0
     assert scan.timings_ms["degeneracy"] > 0
+
+
+_LAZY_PROBE = """
+import sys
+import numpy as np
+from numba.core.registry import CPUDispatcher
+from integer_ros.config import RegisterNodeConfig, load_config
+from integer_ros.io.bag import iter_scans
+from integer_ros.registration.registrator import Registrator
+
+def signatures():
+    return {f"{name}.{k}": set(map(str, v.signatures))
+            for name, mod in list(sys.modules.items()) if name.startswith("integer_ros")
+            for k, v in list(vars(mod).items()) if isinstance(v, CPUDispatcher)}
+
+reg = Registrator(load_config(RegisterNodeConfig))
+reg.warm_up()
+before = signatures()
+scans = [c.points[:, :3].astype(np.float32) for _, c in zip(range(3), iter_scans(sys.argv[1]))]
+rows = [np.c_[p, np.zeros(len(p), np.float32)][:, :3] for p in scans]  # strided x, y, z
+prev = None
+for points in scans + rows:
+    feats = reg.describe(points)
+    _ = feats.constraint_ratio
+    if prev is not None:
+        reg.register_features(feats, prev)
+    prev = feats
+after = signatures()
+lazy = sorted(f"{k} {sorted(after[k] - before.get(k, set()))}" for k in after
+              if after[k] - before.get(k, set()))
+print(len(after), "dispatchers;", "; ".join(lazy) if lazy else "none compiled after warm_up")
+"""
+
+
+def test_warm_up_compiles_every_kernel_a_scan_needs():
+    """After Registrator.warm_up, describing real scans (contiguous rows and the strided
+    x, y, z view of wider rows), their degeneracy check and their registration compile
+    nothing more: the register node's first scan pays no compilation (~0.2 s a kernel).
+    A fresh process, so that no other test has compiled a kernel first."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    bag = Path(__file__).resolve().parents[2] / "bags" / "sample_hdl64"
+    res = subprocess.run([sys.executable, "-c", _LAZY_PROBE, str(bag)], capture_output=True,
+                         text=True, timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-3000:]
+    line = res.stdout.strip().splitlines()[-1]
+    assert line.endswith("none compiled after warm_up"), line
+    assert int(line.split()[0]) > 20  # the probe saw the package's kernels
