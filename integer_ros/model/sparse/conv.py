@@ -149,8 +149,9 @@ def _compiled_taps(out: torch.Tensor, feats: torch.Tensor, weight: torch.Tensor,
 
     if not pairs:
         return
-    rows = (pairs.numpy_rows() if isinstance(pairs, Pairs)
-            else [(i.numpy(), o.numpy()) for _, i, o in pairs])
+    if not isinstance(pairs, Pairs):
+        pairs = Pairs(pairs)
+    rows = pairs.numpy_rows()
     taps = weight.unbind(0)
     most = max(len(o) for _, o in rows)
     gathered, buf = feats.new_empty(most, feats.shape[1]), out.new_empty(most, out.shape[1])
