@@ -10,6 +10,7 @@
       max_range: 40.0           # the node's crop; the CLI's pairs up to 50 m apart take 100 (integer_ros/config.py)
       max_points: 400000
       deskew: false             # constant-velocity motion compensation (per-point times)
+      level: true               # describe each scan levelled (its ground onto +z)
     model:
       checkpoint: coarse50      # the node's network (integer_ros/config.py); widths come from the checkpoint
       device: cpu

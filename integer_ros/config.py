@@ -36,6 +36,13 @@ class DataConfig:
     # send (Velodyne `time`, Ouster `t`, Hesai `timestamp`). Off: the paper's scans are
     # KITTI's, already motion-compensated.
     deskew: bool = False
+    # not in the paper (registration/level.py): the network describes each scan
+    # levelled, its up direction (from its horizontal surfaces) turned onto +z, so a
+    # sensor that tilts (hand-held, a robot or car that pitches and rolls) describes the
+    # scene as an upright one does; poses and keypoints stay in the scan's frame, the FPFH
+    # path is unaffected (rotation invariant). Validation: docs/RESULTS.md#levelled-scans.
+    # false: the scan as the sensor gave it (the paper's)
+    level: bool = True
 
 
 @dataclass

@@ -3,7 +3,8 @@ SC2-PCR + ICP references, RR per time-gap bin and mRR (the scoring of
 `integer-ros adapt-experiment`), with the range crop derived from the bag; each network
 at the voxel size its checkpoint records (else the one derived from the bag).
 
-    python scripts/posefree_compare.py BAG default,narrow,turned [--per-bin 12] [--threads 2]
+    python scripts/posefree_compare.py BAG default,narrow,turned [--per-bin 12] [--threads 2] \
+        [--set data.level=false]
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ def main() -> int:
     p.add_argument("weights", help="comma list: bundled names or checkpoint paths")
     p.add_argument("--per-bin", type=int, default=12, help="pairs per time-gap bin")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config override of the scored registrations (repeatable)")
     args = p.parse_args()
 
     from integer_ros.bench.common import voxel_override
@@ -32,6 +35,7 @@ def main() -> int:
     overrides = [o for o in settings.overrides() if o.split(".")[0] in registration]
     overrides.append(f"model.num_threads={args.threads}")
     ref = posefree_reference(bag, args.per_bin, overrides, "time")
+    overrides += args.set  # the references stay FPFH + SC2-PCR + ICP of the bag's settings
     scores = {}
     for w in (w for w in args.weights.split(",") if w):
         # a network is scored on the voxels it was trained at, where its checkpoint says

@@ -217,8 +217,12 @@ class Registrator:
         if method in LEARNED_METHODS and not classical:
             from integer_ros.model.backbone import extract_sampled
 
-            kp, sample, feats = extract_sampled(model, pts, c.data.voxel_size, self._sample,
-                                                self.device)
+            if c.data.level:
+                kp, sample, feats = _described_level(model, pts, c.data.voxel_size,
+                                                     self._sample, self.device, timings)
+            else:
+                kp, sample, feats = extract_sampled(model, pts, c.data.voxel_size,
+                                                    self._sample, self.device)
             kind = "learned"
         else:
             from integer_ros.registration.fpfh import compute_fpfh
@@ -481,6 +485,23 @@ class Registrator:
     def _failed(self, source, n_corr, timings) -> RegistrationResult:
         return RegistrationResult(np.eye(4), False, 0, 0.0, n_corr, source.kind,
                                   source.model_id, _with_total(timings))
+
+
+def _described_level(model, pts: np.ndarray, voxel_size: float, choose, device,
+                     timings: dict[str, float]):
+    """``extract_sampled`` of the scan levelled (level.py), the keypoints turned back
+    into the scan's frame; ``timings["level"]`` the cost of finding the rotation."""
+    from integer_ros.model.backbone import extract_sampled
+    from integer_ros.registration.level import level_rotation_of
+
+    t0 = time.perf_counter()
+    rot = level_rotation_of(pts, voxel_size)
+    timings["level"] = _ms(t0)
+    if np.array_equal(rot, np.eye(3)):
+        return extract_sampled(model, pts, voxel_size, choose, device)
+    turned = pts @ rot.T.astype(np.float32)
+    kp, sample, feats = extract_sampled(model, turned, voxel_size, choose, device)
+    return (kp @ rot.astype(np.float32)).astype(np.float32, copy=False), sample, feats
 
 
 def _with_total(timings: dict[str, float]) -> dict[str, float]:

@@ -47,7 +47,8 @@ def random_checkpoint(tmp_path):
 
 def test_weak_learned_result_takes_the_fpfh_pose(sim_pair, random_checkpoint):  # noqa: F811
     src, tgt, T_gt = sim_pair
-    reg = Registrator(auto_cfg(f"model.checkpoint={random_checkpoint}"))
+    # random weights, the scans as given: their learned pose is far off on this pair
+    reg = Registrator(auto_cfg(f"model.checkpoint={random_checkpoint}", "data.level=false"))
     source, target = reg.describe(src), reg.describe(tgt)
     learned = reg._register_checked(source, target)  # what random weights give alone
     result = reg.register_features(source, target)

@@ -63,8 +63,9 @@ def random_checkpoint(tmp_path):
 def test_learned_path_runs_and_reload_keeps_weights_on_a_corrupt_file(
         random_checkpoint, sim_pair, tmp_path):
     src, tgt, _ = sim_pair
+    # the scan as given (data.level describes it levelled: test_level.py)
     reg = Registrator(small_cfg(f"model.checkpoint={random_checkpoint}",
-                                "registration.method=learned"))
+                                "registration.method=learned", "data.level=false"))
     assert reg.method == "learned" and reg.model_id
     scan = reg.describe(src)
     assert scan.kind == "learned" and scan.feats.shape == (len(scan.sample), 32)

@@ -366,3 +366,32 @@ def test_the_probe_waits_for_its_span_or_for_a_stream_that_stopped_short(tmp_pat
     for stamp, pts in scans:
         b.add_scan(stamp, pts)
     assert b.ready()  # 0.5 s buffered >= probe.min_span_s
+
+
+def test_with_data_level_the_adapter_trains_on_levelled_scans(tmp_path, one_thread):
+    """data.level: a tilted scan reaches the training pairs levelled, as the register
+    node will describe it (its ground normal back on +z); off, as the sensor gave it."""
+    import math
+
+    from synthetic_street import street_scene
+
+    from integer_ros.registration.level import up_direction
+    from integer_ros.registration.preprocess import voxelize
+
+    pts = (street_scene(np.random.default_rng(0)) - [20.0, 0.0, 0.0]).astype(np.float32)
+    t = math.radians(12.0)
+    tilt = np.array([[1, 0, 0], [0, math.cos(t), -math.sin(t)], [0, math.sin(t), math.cos(t)]])
+    tilted = pts @ tilt.T.astype(np.float32)
+
+    def up_of(adapter):
+        assert adapter.add_scan(0, tilted) > 0
+        thinned = adapter._points(adapter.buffer._scans[0])
+        kp = thinned[voxelize(thinned, 0.5)[1]]
+        return up_direction(kp, 1.5)
+
+    for level, deg in ((True, 0.0), (False, 12.0)):
+        run = tmp_path / str(level)
+        run.mkdir()
+        _start_weights(run)
+        up = up_of(_adapter(run, [f"data.level={str(level).lower()}"]))
+        assert abs(math.degrees(math.acos(min(1.0, float(up[2])))) - deg) < 1.0

@@ -175,7 +175,8 @@ class Adapter:
         """
         pts = crop_scan(points, self.cfg.data.min_range, self.cfg.data.max_range)
         if len(pts):
-            self.buffer.add(stamp_ns, pts, thinned=self.cfg.adapt.store_voxel_size <= 0)
+            thinned = self.cfg.adapt.store_voxel_size <= 0
+            self.buffer.add(stamp_ns, self._levelled(pts) if thinned else pts, thinned=thinned)
             if self._first_scan_t is None:
                 self._first_scan_t = time.monotonic()
         return len(pts)
@@ -183,7 +184,17 @@ class Adapter:
     def _points(self, scan: BufferedScan) -> np.ndarray:
         """The scan as the offline frame store leaves it (thinned here, once)."""
         size = self.cfg.adapt.store_voxel_size
-        return self.buffer.thin(scan, lambda p: thin_cropped(p, size))
+        return self.buffer.thin(scan, lambda p: self._levelled(thin_cropped(p, size)))
+
+    def _levelled(self, points: np.ndarray) -> np.ndarray:
+        """With ``data.level`` the scan levelled as the register node describes it
+        (registration/level.py): the network learns the scans it will describe."""
+        if not self.cfg.data.level or len(points) == 0:
+            return points
+        from integer_ros.registration.level import level_rotation_of
+
+        rot = level_rotation_of(points, self.cfg.data.voxel_size)
+        return points @ rot.T.astype(points.dtype, copy=False)
 
     @property
     def step(self) -> int:
