@@ -22,8 +22,7 @@ import numpy as np
 ROUNDS_DEG = (35.0, 15.0, 8.0)
 MIN_NORMALS = 50  # fewer horizontal-surface normals at some round: the scan is taken as level
 # normals taken at most at this many keypoints, evenly strided: on the 11 real KITTI scans
-# (0.5 m, 40 m crop, ~8k keypoints) 1024 find the up of 4096 to within 0.1 deg at a
-# quarter of the cost
+# (0.5 m, 40 m crop, ~8k keypoints) 1024 find the up that 4096 find to within 0.15 deg
 MAX_QUERIES = 1024
 
 

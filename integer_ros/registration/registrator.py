@@ -490,7 +490,8 @@ class Registrator:
 def _described_level(model, pts: np.ndarray, voxel_size: float, choose, device,
                      timings: dict[str, float]):
     """``extract_sampled`` of the scan levelled (level.py), the keypoints turned back
-    into the scan's frame; ``timings["level"]`` the cost of finding the rotation."""
+    into the scan's frame; ``timings["level"]`` the cost of finding the rotation (a part
+    of the scan's ``features`` time)."""
     from integer_ros.model.backbone import extract_sampled
     from integer_ros.registration.level import level_rotation_of
 
