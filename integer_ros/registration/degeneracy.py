@@ -37,8 +37,6 @@ def constraint_ratio(points: np.ndarray, radius: float, max_nn: int = 30,
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) < 3:
         return 0.0
-    step = -(-len(pts) // max_queries) if max_queries > 0 else 1
-    queries = pts[::step] if step > 1 else None
-    normals = neighbourhood.normals(pts, radius, max_nn, queries=queries)  # unit; GIL released
+    normals = neighbourhood.strided_normals(pts, radius, max_nn, max_queries)  # GIL released
     eig = np.linalg.eigvalsh(normals.T @ normals / len(normals))  # ascending
     return float(eig[0] / eig[-1]) if eig[-1] > 0 else 0.0

@@ -6,7 +6,7 @@ upright scans describes it differently: two scans of one place tilted 15 deg apa
 match badly. Most scans show ground, floors or table tops: the normals of keypoints
 within 35, then 15, then 8 deg of the running estimate (starting from the sensor's z)
 average to the scene's up direction, and the smallest rotation taking it onto +z levels
-the scan (:func:`level_rotation_of`). The register node and the CLI describe each scan
+the scan (:func:`levelled`). The register node and the CLI describe each scan
 levelled with ``data.level`` and turn the keypoints back into the scan's frame, so the
 poses are those of the scans as given. The yaw is left as it is: that is the network's
 to handle (``model.checkpoint: turned50`` for sensors that turn).
@@ -47,9 +47,7 @@ def up_direction(keypoints: np.ndarray, normal_radius: float, max_nn: int = 30,
     pts = np.asarray(keypoints, dtype=np.float64).reshape(-1, 3)
     if len(pts) < max(3, min_normals):
         return None
-    step = -(-len(pts) // max_queries) if max_queries > 0 else 1
-    n = neighbourhood.normals(pts, normal_radius, max_nn,
-                              queries=pts[::step] if step > 1 else None)
+    n = neighbourhood.strided_normals(pts, normal_radius, max_nn, max_queries)
     n = n[np.einsum("ij,ij->i", n, n) > 0.25]  # keypoints with too few neighbours: none
     n[n[:, 2] < 0] *= -1.0  # towards +z
     up = np.array([0.0, 0.0, 1.0])
@@ -64,23 +62,26 @@ def up_direction(keypoints: np.ndarray, normal_radius: float, max_nn: int = 30,
 
 def level_rotation(up: np.ndarray) -> np.ndarray:
     """The smallest rotation (3x3) taking ``up`` onto +z."""
+    from integer_ros.geometry import rotation_about_axis
+
     u = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
     axis = np.array([u[1], -u[0], 0.0])  # u x z
     s, c = float(np.linalg.norm(axis)), float(u[2])
     if s < 1e-12:
         return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
-                  [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + k + k @ k * ((1.0 - c) / s**2)
+    return rotation_about_axis(axis, math.atan2(s, c))
 
 
-def level_rotation_of(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """The rotation (3x3) that levels a scan: keypoints one per ``voxel_size`` voxel,
-    normals over 3 voxels; the identity where :func:`up_direction` finds no up."""
+def levelled(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(points levelled, the rotation)``: keypoints one per ``voxel_size`` voxel, normals
+    over 3 voxels; ``(points, None)`` where :func:`up_direction` finds no up."""
     from integer_ros.model.sparse.tensor import voxelize_fast
 
     pts = np.asarray(points)
     if len(pts) == 0:
-        return np.eye(3)
+        return pts, None
     up = up_direction(pts[voxelize_fast(pts, voxel_size)[1]], 3.0 * voxel_size)
-    return np.eye(3) if up is None else level_rotation(up)
+    if up is None:
+        return pts, None
+    rot = level_rotation(up)
+    return pts @ rot.T.astype(pts.dtype, copy=False), rot

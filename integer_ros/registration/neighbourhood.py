@@ -369,6 +369,15 @@ def normals(points: np.ndarray, radius: float, max_nn: int,
     return out
 
 
+def strided_normals(points: np.ndarray, radius: float, max_nn: int,
+                    max_queries: int) -> np.ndarray:
+    """:func:`normals` at most at ``max_queries`` of ``points``, every k-th where there
+    are more (0: at all of them); their neighbourhoods come from all points."""
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    step = -(-len(pts) // max_queries) if max_queries > 0 else 1
+    return normals(pts, radius, max_nn, queries=pts[::step] if step > 1 else None)
+
+
 # --------------------------------------------------------------------------- FPFH
 
 @_jit

@@ -490,19 +490,18 @@ class Registrator:
 def _described_level(model, pts: np.ndarray, voxel_size: float, choose, device,
                      timings: dict[str, float]):
     """``extract_sampled`` of the scan levelled (level.py), the keypoints turned back
-    into the scan's frame; ``timings["level"]`` the cost of finding the rotation (a part
-    of the scan's ``features`` time)."""
+    into the scan's frame; ``timings["level"]`` the cost of levelling it (a part of the
+    scan's ``features`` time)."""
     from integer_ros.model.backbone import extract_sampled
-    from integer_ros.registration.level import level_rotation_of
+    from integer_ros.registration.level import levelled
 
     t0 = time.perf_counter()
-    rot = level_rotation_of(pts, voxel_size)
+    turned, rot = levelled(pts, voxel_size)
     timings["level"] = _ms(t0)
-    if np.array_equal(rot, np.eye(3)):
-        return extract_sampled(model, pts, voxel_size, choose, device)
-    turned = pts @ rot.T.astype(np.float32)
     kp, sample, feats = extract_sampled(model, turned, voxel_size, choose, device)
-    return (kp @ rot.astype(np.float32)).astype(np.float32, copy=False), sample, feats
+    if rot is not None:
+        kp = (kp @ rot.astype(np.float32)).astype(np.float32, copy=False)
+    return kp, sample, feats
 
 
 def _with_total(timings: dict[str, float]) -> dict[str, float]:

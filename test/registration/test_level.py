@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from synthetic_street import street_scene
 
-from integer_ros.geometry import make_transform
-from integer_ros.registration.level import level_rotation, level_rotation_of, up_direction
+from integer_ros.geometry import make_transform, rotation_about_axis
+from integer_ros.registration.level import level_rotation, levelled, up_direction
 from integer_ros.registration.preprocess import voxelize
 
 VOXEL = 0.5
@@ -16,10 +16,8 @@ VOXEL = 0.5
 
 def _tilt(deg: float, axis_deg: float) -> np.ndarray:
     """Rotation by ``deg`` about the horizontal axis at azimuth ``axis_deg``."""
-    a, t = math.radians(axis_deg), math.radians(deg)
-    k = np.array([math.cos(a), math.sin(a), 0.0])
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(t) * kx + (1 - math.cos(t)) * kx @ kx
+    a = math.radians(axis_deg)
+    return rotation_about_axis([math.cos(a), math.sin(a), 0.0], math.radians(deg))
 
 
 def _street(seed: int = 0) -> np.ndarray:
@@ -58,17 +56,19 @@ def test_level_rotation_turns_up_onto_z(up):
     assert np.linalg.det(R) == pytest.approx(1.0)
 
 
-def test_level_rotation_of_a_tilted_turned_scan_keeps_its_yaw():
+def test_levelled_tilted_scan_keeps_its_yaw():
     """Levelled, a scan tilted by 15 deg is the upright scan turned about z only: the
-    yaw is the network's to handle, the level is the scene's."""
+    yaw is the network's to handle, the level is the scene's. No points: no rotation."""
     pts = _street()
     R = _tilt(15.0, 60.0)
-    L = level_rotation_of(pts @ R.T.astype(np.float32), VOXEL)
+    tilted = pts @ R.T.astype(np.float32)
+    out, L = levelled(tilted, VOXEL)
+    np.testing.assert_array_equal(out, tilted @ L.T.astype(np.float32))
     back = L @ R  # the upright scan's frame to the levelled one
     assert _angle_deg(back @ [0.0, 0.0, 1.0], np.array([0.0, 0.0, 1.0])) < 1.0
     assert abs(math.degrees(math.atan2(back[1, 0], back[0, 0]))) < 5.0  # smallest rotation
-    np.testing.assert_array_equal(level_rotation_of(np.zeros((0, 3), np.float32), VOXEL),
-                                  np.eye(3))
+    empty = np.zeros((0, 3), np.float32)
+    assert levelled(empty, VOXEL)[1] is None and len(levelled(empty, VOXEL)[0]) == 0
 
 
 def test_registrator_describes_a_levelled_scan_in_its_own_frame():

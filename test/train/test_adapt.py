@@ -375,12 +375,12 @@ def test_with_data_level_the_adapter_trains_on_levelled_scans(tmp_path, one_thre
 
     from synthetic_street import street_scene
 
+    from integer_ros.geometry import rotation_about_axis
     from integer_ros.registration.level import up_direction
     from integer_ros.registration.preprocess import voxelize
 
     pts = (street_scene(np.random.default_rng(0)) - [20.0, 0.0, 0.0]).astype(np.float32)
-    t = math.radians(12.0)
-    tilt = np.array([[1, 0, 0], [0, math.cos(t), -math.sin(t)], [0, math.sin(t), math.cos(t)]])
+    tilt = rotation_about_axis([1.0, 0.0, 0.0], math.radians(12.0))
     tilted = pts @ tilt.T.astype(np.float32)
 
     def up_of(adapter):

@@ -189,12 +189,11 @@ class Adapter:
     def _levelled(self, points: np.ndarray) -> np.ndarray:
         """With ``data.level`` the scan levelled as the register node describes it
         (registration/level.py): the network learns the scans it will describe."""
-        if not self.cfg.data.level or len(points) == 0:
+        if not self.cfg.data.level:
             return points
-        from integer_ros.registration.level import level_rotation_of
+        from integer_ros.registration.level import levelled
 
-        rot = level_rotation_of(points, self.cfg.data.voxel_size)
-        return points @ rot.T.astype(points.dtype, copy=False)
+        return levelled(points, self.cfg.data.voxel_size)[0]
 
     @property
     def step(self) -> int:
