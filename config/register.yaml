@@ -58,8 +58,9 @@
       overlap_height: 0.7
       pose_alternatives: 0
       auto_min_inliers: 30     # method auto: FPFH also runs below this many inliers,
-      auto_min_overlap: 0.4    # or below this above-ground overlap (or not converged)
+      auto_min_overlap: 0.5    # or below this above-ground overlap (or not converged)
       auto_switch_margin: 0.02 # FPFH's pose needs this much more overlap to replace it
+      auto_score_voxel: 0.15   # the choice scores the scans' points at this voxel, within it (m)
     node:
       mode: sequential
       keyframe_distance: 0.0

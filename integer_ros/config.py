@@ -169,10 +169,17 @@ class RegistrationConfig:
     # runs too, when it did not converge, has fewer inliers than auto_min_inliers or
     # overlaps less above-ground structure than auto_min_overlap. Not given: a wrong
     # pose still finds 30-80 inliers on road structure (yaw_priors.py); right HDL-64
-    # poses overlap 0.35-0.88 on val sim 07, wrong ones at most 0.28.
+    # poses overlap 0.35-0.88 on val sim 07, wrong ones at most 0.28; in the clutter of
+    # the real wide-FOV scans of the shared data wrong poses overlap up to 0.64, right
+    # ones from 0.53 (docs/RESULTS.md, auto).
     auto_min_inliers: int = 100
-    auto_min_overlap: float = 0.4
+    auto_min_overlap: float = 0.5
     auto_switch_margin: float = 0.02  # FPFH's pose needs this much more overlap to win
+    # the choice between the two poses of a weak pair: the above-ground overlap of the
+    # scans' points at this voxel (m), within this distance; the keypoint overlap above is
+    # too loose for clutter, where a pose turned tens of degrees still lands most keypoints
+    # near some surface. 0: the keypoint overlap.
+    auto_score_voxel: float = 0.15
 
 
 @dataclass
@@ -415,6 +422,7 @@ def validate(cfg: Any) -> None:
                and cfg.auto_switch_margin >= 0.0,
                "registration: need auto_min_inliers >= 0, 0 <= auto_min_overlap <= 1, "
                "auto_switch_margin >= 0")
+        _check(cfg.auto_score_voxel >= 0.0, "registration.auto_score_voxel must be >= 0")
 
 
 def resolve_device(name: str) -> "Any":

@@ -4,9 +4,11 @@ The learned student registers first.  Its result is judged without any pose: eno
 SC2-PCR inliers (``auto_min_inliers``), a scene that constrains every direction
 (``min_constraint_ratio``, degeneracy.py, inside ``converged``) and enough above-ground
 overlap (``auto_min_overlap``, overlap.py).  Only a weak result also runs FPFH + SC2-PCR;
-both poses are then scored by the same above-ground overlap on the same keypoints and
-the FPFH pose replaces the learned one only with ``auto_switch_margin`` more overlap (or
-an equal overlap when only FPFH converged).  So a confident learned pair costs one
+both poses are then scored by the same above-ground overlap of the scans' points at
+``auto_score_voxel`` (a finer score than the keypoints': in clutter a pose turned tens of
+degrees still lands most keypoints near some surface), and the FPFH pose replaces the
+learned one only with ``auto_switch_margin`` more overlap (or an equal overlap when only
+FPFH converged).  So a confident learned pair costs one
 overlap score more than ``learned``, and a weak one the FPFH description and matching.
 
 Pure numpy; the Registrator supplies the results and the score.
@@ -24,8 +26,8 @@ def is_weak(result, cfg: RegistrationConfig) -> bool:
 
 
 def fpfh_wins(learned, fpfh, margin: float) -> bool:
-    """Whether the FPFH result replaces the learned one (both ``overlap`` set)."""
-    if fpfh.overlap > learned.overlap + margin:
+    """Whether the FPFH result replaces the learned one (both ``choice_overlap`` set)."""
+    if fpfh.choice_overlap > learned.choice_overlap + margin:
         return True
-    tie = abs(fpfh.overlap - learned.overlap) <= margin
+    tie = abs(fpfh.choice_overlap - learned.choice_overlap) <= margin
     return tie and fpfh.converged and not learned.converged

@@ -47,15 +47,34 @@ def compute_fpfh(points: np.ndarray, cfg: FPFHConfig) -> tuple[np.ndarray, np.nd
         keypoints: ``(M, 3) float32``, one measured point per occupied voxel.
         feats: ``(M, 33) float32`` FPFH histograms (not normalised).
     """
+    keypoints, _, feats = compute_fpfh_sampled(points, cfg)
+    return keypoints, feats
+
+
+def compute_fpfh_sampled(points: np.ndarray, cfg: FPFHConfig, choose=None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`compute_fpfh` with the descriptors of a sample of the keypoints only.
+
+    Args:
+        choose: ``M -> (S,)`` indices of the keypoints to describe; None: all of them.
+
+    Returns:
+        keypoints ``(M, 3) float32``, sample ``(S,) int64``, feats ``(S, 33) float32``:
+        the same values as ``compute_fpfh``'s rows ``sample``, at the cost of the sample
+        and its neighbourhoods.
+    """
     pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     keypoints, _ = voxel_downsample(pts, cfg.voxel_size)  # (M, 3)
-    if len(keypoints) == 0:
-        return keypoints, np.zeros((0, FPFH_DIM), dtype=np.float32)
+    sample = np.arange(len(keypoints)) if choose is None else np.asarray(
+        choose(len(keypoints)), dtype=np.int64)
+    if len(keypoints) == 0 or len(sample) == 0:
+        return keypoints, sample, np.zeros((0, FPFH_DIM), dtype=np.float32)
     # compiled, GIL released (neighbourhood.py); open3d_fpfh is the same in Open3D
     normals = neighbourhood.normals(keypoints, cfg.normal_radius, cfg.normal_max_nn,
                                     viewpoint=np.zeros(3))
-    feats = neighbourhood.fpfh(keypoints, normals, cfg.feature_radius, cfg.feature_max_nn)
-    return keypoints, np.ascontiguousarray(feats, dtype=np.float32)
+    feats = neighbourhood.fpfh(keypoints, normals, cfg.feature_radius, cfg.feature_max_nn,
+                               rows=None if choose is None else sample)
+    return keypoints, sample, np.ascontiguousarray(feats, dtype=np.float32)
 
 
 def open3d_fpfh(keypoints: np.ndarray, cfg: FPFHConfig) -> np.ndarray:

@@ -387,15 +387,18 @@ def _bin(value, lo, width):
 
 
 @_pjit
-def _spfh_rows(pts, nrm, idx, count, out):
-    for i in _prange(pts.shape[0]):
-        k = count[i]
+def _spfh_rows(pts, nrm, rows, idx, count, out):
+    """SPFH of the points ``rows`` into ``out[rows]``; ``idx`` / ``count`` row ``r``:
+    the neighbourhood of point ``rows[r]``."""
+    for r in _prange(rows.shape[0]):
+        i = rows[r]
+        k = count[r]
         if k <= 1:
             continue
         incr = 100.0 / (k - 1)  # the point itself is one of its neighbours
         p0, p1, p2 = pts[i, 0], pts[i, 1], pts[i, 2]
         for t in range(k):
-            j = idx[i, t]
+            j = idx[r, t]
             if j == i:
                 continue
             d0, d1, d2 = pts[j, 0] - p0, pts[j, 1] - p1, pts[j, 2] - p2
@@ -432,21 +435,24 @@ def _spfh_rows(pts, nrm, idx, count, out):
 
 
 @_pjit
-def _fpfh_rows(spfh, idx, d2, count, out):
+def _fpfh_rows(spfh, rows, idx, d2, count, out):
+    """FPFH of the points ``rows`` into ``out[r]``, from the SPFH of their neighbours;
+    ``idx`` / ``d2`` / ``count`` row ``r``: the neighbourhood of point ``rows[r]``."""
     dims = spfh.shape[1]
-    for i in _prange(spfh.shape[0]):
-        k = count[i]
+    for r in _prange(rows.shape[0]):
+        i = rows[r]
+        k = count[r]
         if k <= 1:
             continue
         s0 = s1 = s2 = 0.0
         for t in range(k):
-            dist = d2[i, t]
+            dist = d2[r, t]
             if dist == 0.0:  # the point itself (and any duplicate)
                 continue
-            j = idx[i, t]
+            j = idx[r, t]
             for b in range(dims):
                 val = spfh[j, b] / dist
-                out[i, b] += val
+                out[r, b] += val
                 if b < FPFH_BINS:
                     s0 += val
                 elif b < 2 * FPFH_BINS:
@@ -458,21 +464,33 @@ def _fpfh_rows(spfh, idx, d2, count, out):
         s2 = 100.0 / s2 if s2 != 0.0 else 0.0
         for b in range(dims):
             s = s0 if b < FPFH_BINS else (s1 if b < 2 * FPFH_BINS else s2)
-            out[i, b] = out[i, b] * s + spfh[i, b]
+            out[r, b] = out[r, b] * s + spfh[i, b]
 
 
 def fpfh(points: np.ndarray, point_normals: np.ndarray, radius: float,
-         max_nn: int) -> np.ndarray:
-    """``(N, 33) float64`` FPFH of oriented points (see module), GIL released."""
+         max_nn: int, rows: np.ndarray | None = None) -> np.ndarray:
+    """``(N, 33) float64`` FPFH of oriented points (see module), GIL released.
+
+    ``rows``: only the FPFH of these points, ``(len(rows), 33)``, the same values; the
+    SPFH is then computed only where their neighbourhoods reach.
+    """
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     nrm = np.ascontiguousarray(point_normals, dtype=np.float64).reshape(-1, 3)
-    idx, d2, count = radius_knn(pts, pts, radius, max_nn)
     spfh = np.zeros((len(pts), 3 * FPFH_BINS), np.float64)
-    out = np.zeros_like(spfh)
-    if len(pts):
+    if rows is None:
+        rows = np.arange(len(pts))
+        idx, d2, count = radius_knn(pts, pts, radius, max_nn)
+        reach, idx_r, count_r = rows, idx, count
+    else:
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        idx, d2, count = radius_knn(pts, pts[rows], radius, max_nn)
+        reach = np.unique(idx[idx >= 0])  # the rows are their own neighbours
+        idx_r, _, count_r = radius_knn(pts, pts[reach], radius, max_nn)
+    out = np.zeros((len(rows), 3 * FPFH_BINS), np.float64)
+    if len(pts) and len(rows):
         with threads():
-            _spfh_rows(pts, nrm, idx, count, spfh)
-            _fpfh_rows(spfh, idx, d2, count, out)
+            _spfh_rows(pts, nrm, reach, idx_r, count_r, spfh)
+            _fpfh_rows(spfh, rows, idx, d2, count, out)
     return out
 
 

@@ -13,8 +13,8 @@ Steps for one pair (each a small core module):
      (``pose_alternatives``) and the source is turned by each configured yaw, described
      again and registered; the largest overlap wins (yaw_priors.py)
   6. method ``auto`` (auto.py): a weak learned result (pose-free score: inliers,
-     constraint ratio, above-ground overlap) also runs FPFH + SC2-PCR; the pose of
-     larger overlap is kept and ``path`` says which one won
+     constraint ratio, above-ground overlap) also runs FPFH + SC2-PCR; the pose whose
+     scan points overlap more is kept and ``path`` says which one won
   7. optional point-to-plane ICP (off: the paper's protocol has none)
   8. converged = enough inliers on a scene that constrains every direction
      (degeneracy.py, measured on a scan's first registration, not while describing it);
@@ -55,6 +55,8 @@ class ScanFeatures:
     # method auto: the FPFH description of the same scan, made when a pair needs it and
     # kept, so a scan that is the target of one pair and the source of the next pays once
     fallback: "ScanFeatures | None" = field(default=None, repr=False)
+    # method auto: the scan's points at registration.auto_score_voxel (the choice's score)
+    fine: np.ndarray | None = field(default=None, repr=False)
     constraint_radius: float = 0.9  # m, the degeneracy check's normals (3 voxels)
     _constraint_lock: threading.Lock = field(default_factory=threading.Lock, init=False,
                                              repr=False, compare=False)
@@ -92,7 +94,9 @@ class RegistrationResult:
     alternative: int = 0  # 1.. when an SC2-PCR runner-up pose replaced the best one
     first_overlap: float = float("nan")  # overlap of the unchecked (first) pose
     path: str = ""  # the path whose pose this is: "learned" or "fpfh" ("" : not auto)
-    fallback_overlap: float = float("nan")  # auto: overlap of the other path's pose
+    # auto, when FPFH ran too: this pose's and the other path's overlap in the choice
+    choice_overlap: float = float("nan")
+    fallback_overlap: float = float("nan")
     # runner-up poses of this attempt (not serialised; registration.pose_alternatives)
     alternatives: list = field(default_factory=list, repr=False)
 
@@ -111,6 +115,7 @@ class RegistrationResult:
             "alternative": self.alternative,
             "first_overlap": self.first_overlap,
             "path": self.path,
+            "choice_overlap": self.choice_overlap,
             "fallback_overlap": self.fallback_overlap,
         }
 
@@ -225,13 +230,11 @@ class Registrator:
                                                     self._sample, self.device)
             kind = "learned"
         else:
-            from integer_ros.registration.fpfh import compute_fpfh
+            from integer_ros.registration.fpfh import compute_fpfh_sampled
 
-            kp, feats = compute_fpfh(pts, c.fpfh)
-            # RANSAC matches every keypoint; SC2-PCR the sample
-            sample = (np.arange(len(kp)) if c.registration.method == "fpfh-ransac"
-                      else self._sample(len(kp)))
-            feats = feats[sample]
+            # RANSAC matches every keypoint; SC2-PCR the sample, described alone
+            kp, sample, feats = compute_fpfh_sampled(
+                pts, c.fpfh, None if c.registration.method == "fpfh-ransac" else self._sample)
             kind, model_id = "fpfh", ""
         timings["features"] = _ms(t0)
         return ScanFeatures(pts, kp, feats, sample, kind, model_id, timings, constraint,
@@ -329,7 +332,8 @@ class Registrator:
 
     def _register_auto(self, source: ScanFeatures, target: ScanFeatures) -> RegistrationResult:
         """The learned result, or FPFH's where the learned one is weak and FPFH's overlaps
-        more (auto.py); both scored on the learned keypoints."""
+        more (auto.py): weakness by the learned keypoints' overlap, the choice by the
+        scans' points at ``auto_score_voxel``."""
         from integer_ros.registration.auto import fpfh_wins, is_weak
         from integer_ros.registration.overlap import overlap_scorer
 
@@ -349,14 +353,30 @@ class Registrator:
         fpfh = self._register_once(self._classical(source), self._classical(target))
         fpfh.overlap = score(fpfh.T_target_source)
         fpfh.path = "fpfh"
+        choose = score
+        if r.auto_score_voxel > 0:
+            choose = overlap_scorer(self._fine(source), self._fine(target),
+                                    r.auto_score_voxel, r.overlap_height)
+        for res in (learned, fpfh):
+            res.choice_overlap = choose(res.T_target_source)
         spent = learned.timings_ms["total"] + _ms(t0)
         if fpfh_wins(learned, fpfh, r.auto_switch_margin):
             best, other = fpfh, learned
         else:
             best, other = learned, fpfh
-        best.fallback_overlap = other.overlap
+        best.fallback_overlap = other.choice_overlap
         best.timings_ms = {**best.timings_ms, "auto_fallback": _ms(t0), "total": spent}
         return best
+
+    def _fine(self, scan: ScanFeatures) -> np.ndarray:
+        """The scan's points, one per ``registration.auto_score_voxel`` voxel (made once,
+        kept on the scan)."""
+        if scan.fine is None:
+            from integer_ros.model.sparse.tensor import voxelize_fast
+
+            first = voxelize_fast(scan.points, self.cfg.registration.auto_score_voxel)[1]
+            scan.fine = scan.points[first]
+        return scan.fine
 
     def _classical(self, scan: ScanFeatures) -> ScanFeatures:
         """The FPFH description of a described scan (made once, kept on the scan)."""

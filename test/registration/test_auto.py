@@ -32,6 +32,7 @@ def test_confident_learned_result_keeps_learned_and_runs_no_fpfh(sim_pair):  # n
     rre, rte = transform_errors(result.T_target_source, T_gt)
     assert rre < 2.0 and rte < 0.5, (rre, rte)
     assert np.isnan(result.fallback_overlap) and result.to_dict()["path"] == "learned"
+    assert source.fine is None and np.isnan(result.choice_overlap)  # no choice was made
 
 
 @pytest.fixture
@@ -58,7 +59,12 @@ def test_weak_learned_result_takes_the_fpfh_pose(sim_pair, random_checkpoint):  
     assert rre < 1.0 and rte < 0.3, (rre, rte)
     # the learned pose was worse, and auto says by how much (the other path's overlap)
     assert transform_errors(learned.T_target_source, T_gt)[1] > 1.0
-    assert result.overlap > result.fallback_overlap + reg.cfg.registration.auto_switch_margin
+    margin = reg.cfg.registration.auto_switch_margin
+    assert result.choice_overlap > result.fallback_overlap + margin
+    # the choice scores the scans' points at auto_score_voxel, kept on the scans
+    voxel = reg.cfg.registration.auto_score_voxel
+    assert source.fine is not None and len(source.fine) < len(source.points)
+    assert len(np.unique(np.floor(source.fine / voxel), axis=0)) == len(source.fine)
     assert result.timings_ms["total"] >= result.timings_ms["auto_fallback"] > 0
     # the next pair reuses the FPFH description kept on the scan
     kept = source.fallback
@@ -66,9 +72,10 @@ def test_weak_learned_result_takes_the_fpfh_pose(sim_pair, random_checkpoint):  
     assert source.fallback is kept
 
 
-def _result(converged=True, inliers=200, overlap=0.6):
+def _result(converged=True, inliers=200, overlap=0.6, choice=None):
     return RegistrationResult(np.eye(4), converged, inliers, 0.1, 1000, "m",
-                              overlap=overlap)
+                              overlap=overlap,
+                              choice_overlap=overlap if choice is None else choice)
 
 
 def test_weakness_and_choice_follow_the_pose_free_score():
@@ -83,10 +90,50 @@ def test_weakness_and_choice_follow_the_pose_free_score():
     assert not fpfh_wins(_result(overlap=0.3), _result(overlap=0.31), 0.02)
     assert fpfh_wins(_result(converged=False, overlap=0.3), _result(overlap=0.31), 0.02)
     assert not fpfh_wins(_result(overlap=0.5), _result(converged=False, overlap=0.9), 1.0)
+    # the choice reads the fine score, not the keypoint overlap that judged weakness
+    assert fpfh_wins(_result(overlap=0.5, choice=0.2), _result(overlap=0.3, choice=0.4), 0.02)
+    assert not fpfh_wins(_result(overlap=0.3, choice=0.4), _result(overlap=0.5, choice=0.2),
+                         0.02)
 
 
 def test_auto_keys_are_validated():
     with pytest.raises(ConfigError, match="auto_min_overlap"):
         auto_cfg("registration.auto_min_overlap=1.5")
+    with pytest.raises(ConfigError, match="auto_score_voxel"):
+        auto_cfg("registration.auto_score_voxel=-0.1")
     with pytest.raises(ConfigError, match="registration.method"):
         auto_cfg("registration.method=automatic")
+
+
+def _clutter(rng, objects=120):
+    """Ground and posts of 0.1-0.4 m radius over 24 x 24 m: the clutter of a yard."""
+    parts = [np.c_[rng.uniform(-12, 12, (20000, 2)), rng.normal(0, 0.02, 20000)]]
+    for _ in range(objects):
+        c, r, h = rng.uniform(-12, 12, 2), rng.uniform(0.1, 0.4), rng.uniform(0.5, 3.0)
+        a, z = rng.uniform(0, 2 * np.pi, 600), rng.uniform(0, h, 600)
+        parts.append(np.c_[c[0] + r * np.cos(a), c[1] + r * np.sin(a), z])
+    return np.concatenate(parts)
+
+
+def test_the_choice_score_tells_a_turned_pose_from_the_right_one_better_in_clutter():
+    from integer_ros.geometry import rotation_about_axis
+    from integer_ros.model.sparse.tensor import voxelize_fast
+    from integer_ros.registration.overlap import overlap_scorer
+
+    rng = np.random.default_rng(0)
+    scene = _clutter(rng)
+    src = scene + rng.normal(0, 0.02, scene.shape)
+    tgt = scene + rng.normal(0, 0.02, scene.shape)
+    turned = np.eye(4)
+    turned[:3, :3] = rotation_about_axis(np.array([0.0, 0.0, 1.0]), np.deg2rad(40))
+    r = RegistrationConfig()
+
+    def share_of_right(voxel, radius):  # the turned pose's score over the right one's
+        def thin(p):
+            return p[voxelize_fast(p, voxel)[1]]
+        score = overlap_scorer(thin(src), thin(tgt), radius, r.overlap_height)
+        return score(turned) / score(np.eye(4))
+
+    keypoints = share_of_right(0.5, RegistratorConfig().sc2pcr.inlier_threshold)
+    fine = share_of_right(r.auto_score_voxel, r.auto_score_voxel)
+    assert fine < 0.5 * keypoints, (fine, keypoints)

@@ -103,6 +103,19 @@ def test_fpfh_matches_open3d(keypoints):
     np.testing.assert_allclose(sums[sums.min(axis=1) > 0], 200.0, rtol=1e-4)  # 100 + 100
 
 
+def test_fpfh_of_a_sample_is_those_rows_of_all(keypoints):
+    from integer_ros.registration.fpfh import compute_fpfh_sampled
+
+    cfg = FPFHConfig()
+    kp = keypoints.astype(np.float32)
+    full_kp, full = compute_fpfh(kp, cfg)
+    picked = np.random.default_rng(1).choice(len(full_kp), 300, replace=False)
+    kp2, sample, part = compute_fpfh_sampled(kp, cfg, lambda m: picked)
+    assert np.array_equal(kp2, full_kp) and np.array_equal(sample, picked)
+    assert part.shape == (300, 33) and np.abs(part).sum() > 0
+    np.testing.assert_allclose(part, full[picked], rtol=1e-6, atol=1e-6)
+
+
 def test_fpfh_of_isolated_points_is_zero():
     pts = np.array([[0.0, 0, 0], [10.0, 0, 0], [0, 10.0, 0]])
     out = nb.fpfh(pts, np.tile([0.0, 0, 1], (3, 1)), 1.0, 10)
