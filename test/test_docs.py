@@ -10,9 +10,11 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 RESULTS = ROOT / "docs" / "RESULTS.md"
 
-# A command that reprints a table: in an indented or fenced code block, or in backticks.
-COMMAND = re.compile(r"^(?: {4}|\t)\s*(?:[A-Z_]+=\S+\s+)*(?:integer-ros|make)\s"
-                     r"|`(?:[A-Z_]+=\S+\s+)*(?:integer-ros|make)\s[^`]+`", re.MULTILINE)
+# A command that reprints a table (integer-ros, make or one of the repository's scripts):
+# in an indented or fenced code block, or in backticks.
+_RUNS = r"(?:integer-ros|make|python scripts/\S+\.py|bash scripts/\S+\.sh)"
+COMMAND = re.compile(rf"^(?: {{4}}|\t)\s*(?:[A-Z_]+=\S+\s+)*{_RUNS}\s"
+                     rf"|`(?:[A-Z_]+=\S+\s+)*{_RUNS}\s[^`]+`", re.MULTILINE)
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 # Commands that start rclpy (nodes, live replay, experiments through DDS).
 STARTS_RCLPY = re.compile(r"(?:^|\s)(?:register|adapt) --ros-args|--live\b|adapt-experiment|"
@@ -127,6 +129,9 @@ def test_command_check_refuses_a_table_without_one():
     first = "\n".join(lines[:spans[0][0]])
     second = "\n".join(lines[spans[0][1]:spans[1][0]])
     assert COMMAND.search(first) and not COMMAND.search(second)
+    # a script of the repository reprints a table too; any other python line does not
+    assert COMMAND.search("    python scripts/auto_report.py bags/sample_hdl64 5,10 4 1")
+    assert not COMMAND.search("    python -c 'print(1)'\n`python my_notes.py`")
 
 
 # \s instead of a space, so that a grep of the project for these phrases does not find this file.

@@ -53,6 +53,11 @@ class PairOutcome:
     yaw_prior_deg: float = 0.0
     alternative: int = 0
     first_overlap: float = float("nan")
+    # method auto: the path whose pose this is ("" otherwise) and, where FPFH ran too,
+    # this pose's and the other path's overlap in the choice
+    path: str = ""
+    choice_overlap: float = float("nan")
+    fallback_overlap: float = float("nan")
 
 
 def parse_edges(text: str | Sequence[float]) -> tuple[float, ...]:
@@ -97,7 +102,10 @@ def score_pair(pair: TestPair, T_est: np.ndarray, converged: bool, num_inliers: 
     extra = {} if result is None else {"overlap": float(result.overlap),
                                        "yaw_prior_deg": float(result.yaw_prior_deg),
                                        "alternative": int(result.alternative),
-                                       "first_overlap": float(result.first_overlap)}
+                                       "first_overlap": float(result.first_overlap),
+                                       "path": str(result.path),
+                                       "choice_overlap": float(result.choice_overlap),
+                                       "fallback_overlap": float(result.fallback_overlap)}
     return PairOutcome(pair.target, pair.source, pair.bin, pair.distance, rre, rte, bool(ok),
                        bool(converged), int(num_inliers), float(time_ms), **extra)
 

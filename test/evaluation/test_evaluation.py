@@ -9,6 +9,7 @@ from integer_ros.evaluation.metrics import (
     parse_edges,
     score_pair,
     summarize,
+    write_outcomes_csv,
 )
 from integer_ros.geometry import invert, make_transform, yaw_rotation
 
@@ -63,6 +64,26 @@ def test_summary_mrr_is_mean_of_bin_recalls():
     assert s["rte_m"] == pytest.approx(0.0, abs=1e-9)
     table = format_table([("perfect-near", s)])
     assert "[40,50)" in table and "60.0" in table
+
+
+def test_the_pairs_file_says_which_path_auto_kept(tmp_path):
+    """pairs*.csv carries auto's path and the two overlaps of its choice, per pair."""
+    import csv
+
+    from integer_ros.registration.registrator import RegistrationResult
+
+    p = make_pairs(straight_line())[0]
+    chose = RegistrationResult(p.T_gt, True, 80, 0.5, 160, "auto", path="fpfh",
+                               choice_overlap=0.41, fallback_overlap=0.32)
+    confident = RegistrationResult(p.T_gt, True, 900, 0.9, 1000, "auto", path="learned")
+    outs = [score_pair(p, r.T_target_source, r.converged, r.num_inliers, 1.0, result=r)
+            for r in (chose, confident)]
+    write_outcomes_csv(tmp_path / "pairs.csv", outs)
+    rows = list(csv.DictReader(open(tmp_path / "pairs.csv")))
+    assert [r["path"] for r in rows] == ["fpfh", "learned"]
+    assert float(rows[0]["choice_overlap"]) == pytest.approx(0.41)
+    assert float(rows[0]["fallback_overlap"]) == pytest.approx(0.32)
+    assert np.isnan(float(rows[1]["choice_overlap"]))  # FPFH did not run
 
 
 def test_parse_edges_validates():
