@@ -170,10 +170,12 @@ class RegistrationConfig:
     # overlaps less above-ground structure than auto_min_overlap. Not given: a wrong
     # pose still finds 30-80 inliers on road structure (yaw_priors.py); right HDL-64
     # poses overlap 0.35-0.88 on val sim 07, wrong ones at most 0.28; in the clutter of
-    # the real wide-FOV scans of the shared data wrong poses overlap up to 0.64, right
-    # ones from 0.53 (docs/RESULTS.md, auto).
+    # the real wide-FOV scans of the shared data the shipped weights' wrong poses overlap
+    # up to 0.67, right ones from 0.50: at 0.55 auto agrees with FPFH's references on
+    # 96.0 % of them, 92.7 at 0.5, the simulated validation sets read the same
+    # (docs/RESULTS.md, "The choice in clutter").
     auto_min_inliers: int = 100
-    auto_min_overlap: float = 0.5
+    auto_min_overlap: float = 0.55
     auto_switch_margin: float = 0.02  # FPFH's pose needs this much more overlap to win
     # the choice between the two poses of a weak pair: the above-ground overlap of the
     # scans' points at this voxel (m), within this distance; the keypoint overlap above is
@@ -526,9 +528,11 @@ class RegisterNodeConfig(RegistratorConfig):
     # at 1200 (the sample bag's consecutive pairs: 159-336 inliers at 1200, 233-463 at
     # 1500).  At 100 a scan 4-8 scans behind its target (a replay at 10 Hz that drops
     # some) called FPFH on most pairs of the sample bag and fell further behind
-    # (docs/RESULTS.md, "The register node at 10 Hz")
+    # (docs/RESULTS.md, "The register node at 10 Hz").  Weak below 0.5 overlap, not the
+    # CLI's 0.55: coarse50 agrees with the real wide-FOV references on 94.0 % either way,
+    # and 0.55 runs FPFH on more pairs
     registration: RegistrationConfig = field(
-        default_factory=lambda: RegistrationConfig(auto_min_inliers=30))
+        default_factory=lambda: RegistrationConfig(auto_min_inliers=30, auto_min_overlap=0.5))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 
 
