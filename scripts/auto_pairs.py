@@ -33,7 +33,6 @@ def main() -> int:
     from integer_ros.geometry import transform_errors
     from integer_ros.model.checkpoint import checkpoint_voxel_size, resolve_checkpoint
     from integer_ros.registration.auto import is_weak
-    from integer_ros.registration.overlap import overlap_scorer
     from integer_ros.ros.tools.adapt_experiment import _registrator, posefree_reference
     from integer_ros.train.adapt.settings import bag_settings
 
@@ -55,25 +54,20 @@ def main() -> int:
         auto.method = "learned"
         learned = auto.register_features(s, t)
         auto.method = "auto"
-        fpfh = auto._register_once(auto._classical(s), auto._classical(t))
-        kp = overlap_scorer(s.keypoints, t.keypoints, auto.cfg.sc2pcr.inlier_threshold,
-                            r.overlap_height)
-        pts = overlap_scorer(auto._fine(s), auto._fine(t), r.auto_score_voxel or 0.15,
-                             r.overlap_height)
+        fpfh = auto.register_classical(s, t)
+        kp = auto.keypoint_overlap(s, t)
+        pts = auto.choice_overlap(s, t, kp)
+        for res in (learned, fpfh):
+            res.overlap, res.choice_overlap = kp(res.T_target_source), pts(res.T_target_source)
 
         def ok(res):
             rre, rte = transform_errors(np.asarray(res.T_target_source), T_ref)
             return bool(rre < 5.0 and rte < 2.0)
 
-        learned.overlap = kp(learned.T_target_source)
-        fpfh.overlap = kp(fpfh.T_target_source)
-        learned.choice_overlap = pts(learned.T_target_source)
-        fpfh.choice_overlap = pts(fpfh.T_target_source)
         row = dict(learned=learned, fpfh=fpfh, bin=b, ok=ok(learned), inliers=learned.num_inliers,
-                   weak=is_weak(learned, r),
-                   kp=kp(learned.T_target_source), pts=pts(learned.T_target_source),
-                   f_ok=ok(fpfh), f_kp=kp(fpfh.T_target_source),
-                   f_pts=pts(fpfh.T_target_source), a_ok=ok(kept), path=kept.path)
+                   weak=is_weak(learned, r), kp=learned.overlap, pts=learned.choice_overlap,
+                   f_ok=ok(fpfh), f_kp=fpfh.overlap, f_pts=fpfh.choice_overlap,
+                   a_ok=ok(kept), path=kept.path)
         rows.append(row)
         mark = {True: "+", False: "-"}
         print(f"{b:3d} {i:3d}->{j:<3d}          {mark[row['ok']]} {row['inliers']:7d} "
@@ -100,22 +94,15 @@ SWEEP = (0.4, 0.5, 0.55, 0.6, 0.65)
 
 def sweep(rows, r) -> None:
     """Agreement of ``auto`` for other weakness thresholds and either choice."""
-    from integer_ros.registration.auto import fpfh_wins, is_weak
+    from integer_ros.registration.auto import is_weak, keeps_fpfh
 
     n_bins = max(x["bin"] for x in rows) + 1
     for thr in SWEEP:
         cfg = dataclasses.replace(r, auto_min_overlap=thr)
+        ran = sum(is_weak(x["learned"], cfg) for x in rows)
         for choice in ("points", "keypoints"):
-            ok, ran = [], 0
-            for x in rows:
-                learned, fpfh = x["learned"], x["fpfh"]
-                if choice == "keypoints":
-                    learned, fpfh = (dataclasses.replace(y, choice_overlap=y.overlap)
-                                     for y in (learned, fpfh))
-                weak = is_weak(learned, cfg)
-                ran += weak
-                ok.append(x["f_ok"] if weak and fpfh_wins(learned, fpfh, cfg.auto_switch_margin)
-                          else x["ok"])
+            ok = [x["f_ok"] if keeps_fpfh(x["learned"], x["fpfh"], cfg, choice == "keypoints")
+                  else x["ok"] for x in rows]
             rr = [100.0 * np.mean([o for x, o in zip(rows, ok) if x["bin"] == b])
                   for b in range(n_bins)]
             print(f"auto_min_overlap {thr:.2f}, choice by {choice:9s}: RR "

@@ -20,8 +20,7 @@ import numpy as np
 from integer_ros.config import RegisterNodeConfig, load_config
 from integer_ros.evaluation.metrics import make_pairs, parse_edges, score_pair
 from integer_ros.evaluation.replay import load_sequence
-from integer_ros.registration.auto import fpfh_wins, is_weak
-from integer_ros.registration.overlap import overlap, overlap_scorer
+from integer_ros.registration.auto import is_weak, keeps_fpfh
 from integer_ros.registration.registrator import Registrator
 
 SWEEP = [(0.4, 100), (0.4, 30), (0.3, 30), (0.5, 100), (0.5, 30), (0.55, 30), (0.6, 30), (0.65, 30)]
@@ -48,14 +47,11 @@ def main(argv):
         s, t = auto.describe(src), auto.describe(tgt)
         r_a = auto.register_features(s, t)
         t_a = time.perf_counter() - t0
-        r_f = auto._register_once(auto._classical(s), auto._classical(t))
-        rc = cfg.registration
-        fine = overlap_scorer(auto._fine(s), auto._fine(t), rc.auto_score_voxel,
-                              rc.overlap_height) if rc.auto_score_voxel > 0 else None
+        r_f = auto.register_classical(s, t)
+        kp = auto.keypoint_overlap(s, t)
+        choice = auto.choice_overlap(s, t, kp)
         for r in (r_f, r_l):
-            r.overlap = overlap(s.keypoints, t.keypoints, r.T_target_source,
-                                cfg.sc2pcr.inlier_threshold, rc.overlap_height)
-            r.choice_overlap = fine(r.T_target_source) if fine else r.overlap
+            r.overlap, r.choice_overlap = kp(r.T_target_source), choice(r.T_target_source)
         ok = [score_pair(p, r.T_target_source, r.converged, r.num_inliers, 0.0).success
               for r in (r_l, r_a, r_f)]
         rows.append((p.bin, r_l, r_f, ok, t_l, t_a, r_a.path))
@@ -83,14 +79,10 @@ def report(rows, edges, cfg):
     for thr_o, thr_i in SWEEP:
         r = dataclasses.replace(cfg.registration, auto_min_overlap=thr_o,
                                 auto_min_inliers=thr_i)
+        runs = sum(is_weak(r_l, r) for _b, r_l, *_ in rows)
         for choice in ("points", "keypoints"):  # auto_score_voxel as set, and 0
-            ok, runs = [], 0
-            for _b, r_l, r_f, o, *_ in rows:
-                weak = is_weak(r_l, r)
-                runs += weak
-                pair = (r_l, r_f) if choice == "points" else tuple(
-                    dataclasses.replace(x, choice_overlap=x.overlap) for x in (r_l, r_f))
-                ok.append(o[2] if weak and fpfh_wins(*pair, r.auto_switch_margin) else o[0])
+            ok = [o[2] if keeps_fpfh(r_l, r_f, r, choice == "keypoints") else o[0]
+                  for _b, r_l, r_f, o, *_ in rows]
             rr = _rr(bins, ok, n)
             print(f"auto_min_overlap {thr_o:.2f} auto_min_inliers {thr_i:3d}, choice by "
                   f"{choice:9s}: RR " + " ".join(f"{x:5.1f}" for x in rr)

@@ -25,9 +25,18 @@ def is_weak(result, cfg: RegistrationConfig) -> bool:
             or not result.overlap >= cfg.auto_min_overlap)  # NaN overlap: weak
 
 
-def fpfh_wins(learned, fpfh, margin: float) -> bool:
-    """Whether the FPFH result replaces the learned one (both ``choice_overlap`` set)."""
-    if fpfh.choice_overlap > learned.choice_overlap + margin:
+def fpfh_wins(learned, fpfh, margin: float, by_keypoints: bool = False) -> bool:
+    """Whether the FPFH result replaces the learned one (both ``choice_overlap`` set;
+    ``by_keypoints``: compared by their ``overlap``, as ``auto_score_voxel: 0`` does)."""
+    lo, fo = ((learned.overlap, fpfh.overlap) if by_keypoints
+              else (learned.choice_overlap, fpfh.choice_overlap))
+    if fo > lo + margin:
         return True
-    tie = abs(fpfh.choice_overlap - learned.choice_overlap) <= margin
-    return tie and fpfh.converged and not learned.converged
+    return abs(fo - lo) <= margin and fpfh.converged and not learned.converged
+
+
+def keeps_fpfh(learned, fpfh, cfg: RegistrationConfig, by_keypoints: bool = False) -> bool:
+    """auto's decision from both results: FPFH's pose where the learned one is weak and
+    FPFH's wins (to replay other thresholds on results already made)."""
+    return is_weak(learned, cfg) and fpfh_wins(learned, fpfh, cfg.auto_switch_margin,
+                                               by_keypoints)

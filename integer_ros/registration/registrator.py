@@ -335,14 +335,12 @@ class Registrator:
         more (auto.py): weakness by the learned keypoints' overlap, the choice by the
         scans' points at ``auto_score_voxel``."""
         from integer_ros.registration.auto import fpfh_wins, is_weak
-        from integer_ros.registration.overlap import overlap_scorer
 
         r = self.cfg.registration
         learned = self._register_checked(source, target)
         learned.path = "learned"
         t0 = time.perf_counter()
-        score = overlap_scorer(source.keypoints, target.keypoints,
-                               self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
+        score = self.keypoint_overlap(source, target)
         if math.isnan(learned.overlap):  # the overlap checks did not score it
             learned.overlap = score(learned.T_target_source)
         learned.timings_ms["auto_score"] = _ms(t0)
@@ -350,13 +348,10 @@ class Registrator:
         if not is_weak(learned, r):
             return learned
         t0 = time.perf_counter()
-        fpfh = self._register_once(self._classical(source), self._classical(target))
+        fpfh = self.register_classical(source, target)
         fpfh.overlap = score(fpfh.T_target_source)
         fpfh.path = "fpfh"
-        choose = score
-        if r.auto_score_voxel > 0:
-            choose = overlap_scorer(self._fine(source), self._fine(target),
-                                    r.auto_score_voxel, r.overlap_height)
+        choose = self.choice_overlap(source, target, score)
         for res in (learned, fpfh):
             res.choice_overlap = choose(res.T_target_source)
         spent = learned.timings_ms["total"] + _ms(t0)
@@ -368,15 +363,38 @@ class Registrator:
         best.timings_ms = {**best.timings_ms, "auto_fallback": _ms(t0), "total": spent}
         return best
 
-    def _fine(self, scan: ScanFeatures) -> np.ndarray:
-        """The scan's points, one per ``registration.auto_score_voxel`` voxel (made once,
-        kept on the scan)."""
-        if scan.fine is None:
-            from integer_ros.model.sparse.tensor import voxelize_fast
+    def keypoint_overlap(self, source: ScanFeatures, target: ScanFeatures):
+        """The above-ground overlap of the two scans' keypoints as a function of
+        ``T_target_source`` (overlap.py): the score of the overlap checks and of auto's
+        weakness."""
+        from integer_ros.registration.overlap import overlap_scorer
 
-            first = voxelize_fast(scan.points, self.cfg.registration.auto_score_voxel)[1]
-            scan.fine = scan.points[first]
-        return scan.fine
+        return overlap_scorer(source.keypoints, target.keypoints,
+                              self.cfg.sc2pcr.inlier_threshold,
+                              self.cfg.registration.overlap_height)
+
+    def choice_overlap(self, source: ScanFeatures, target: ScanFeatures, keypoint_score=None):
+        """auto's choice score as a function of ``T_target_source``: the above-ground
+        overlap of the scans' points at ``registration.auto_score_voxel`` (kept on the
+        scans), or where that is 0 the keypoint overlap (``keypoint_score``, if made)."""
+        r = self.cfg.registration
+        if r.auto_score_voxel <= 0:
+            if keypoint_score is None:
+                keypoint_score = self.keypoint_overlap(source, target)
+            return keypoint_score
+        from integer_ros.model.sparse.tensor import voxelize_fast
+        from integer_ros.registration.overlap import overlap_scorer
+
+        for scan in (source, target):
+            if scan.fine is None:
+                scan.fine = scan.points[voxelize_fast(scan.points, r.auto_score_voxel)[1]]
+        return overlap_scorer(source.fine, target.fine, r.auto_score_voxel, r.overlap_height)
+
+    def register_classical(self, source: ScanFeatures,
+                           target: ScanFeatures) -> RegistrationResult:
+        """FPFH + SC2-PCR on two described scans (their FPFH descriptions made once, kept
+        on the scans): auto's fallback path."""
+        return self._register_once(self._classical(source), self._classical(target))
 
     def _classical(self, scan: ScanFeatures) -> ScanFeatures:
         """The FPFH description of a described scan (made once, kept on the scan)."""
@@ -395,12 +413,10 @@ class Registrator:
         if not checked:
             return result
         from integer_ros.geometry import transform_points
-        from integer_ros.registration.overlap import overlap_scorer
         from integer_ros.registration.yaw_priors import pick_alternative, search_yaw_priors
 
         t0 = time.perf_counter()
-        score = overlap_scorer(source.keypoints, target.keypoints,
-                               self.cfg.sc2pcr.inlier_threshold, r.overlap_height)
+        score = self.keypoint_overlap(source, target)
         result.overlap = result.first_overlap = score(result.T_target_source)
         weak = result.overlap < r.yaw_retry_below_overlap
         if weak:

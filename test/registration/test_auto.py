@@ -1,5 +1,7 @@
 """``registration.method: auto``: learned first, FPFH + SC2-PCR only when learned is weak."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -8,7 +10,7 @@ from test_registrator import sim_pair  # noqa: F401  (module fixture)
 from integer_ros.config import RegistrationConfig, RegistratorConfig, load_config
 from integer_ros.errors import ConfigError
 from integer_ros.geometry import transform_errors
-from integer_ros.registration.auto import fpfh_wins, is_weak
+from integer_ros.registration.auto import fpfh_wins, is_weak, keeps_fpfh
 from integer_ros.registration.registrator import RegistrationResult, Registrator
 
 
@@ -94,6 +96,14 @@ def test_weakness_and_choice_follow_the_pose_free_score():
     assert fpfh_wins(_result(overlap=0.5, choice=0.2), _result(overlap=0.3, choice=0.4), 0.02)
     assert not fpfh_wins(_result(overlap=0.3, choice=0.4), _result(overlap=0.5, choice=0.2),
                          0.02)
+
+
+def test_keeps_fpfh_replays_the_decision_for_other_thresholds_and_choices():
+    learned, fpfh = _result(overlap=0.45, choice=0.2), _result(overlap=0.44, choice=0.4)
+    r = RegistrationConfig(method="auto", auto_min_inliers=100, auto_min_overlap=0.5)
+    assert keeps_fpfh(learned, fpfh, r)  # weak, and FPFH's points overlap more
+    assert not keeps_fpfh(learned, fpfh, r, by_keypoints=True)  # keypoints: a tie
+    assert not keeps_fpfh(learned, fpfh, dataclasses.replace(r, auto_min_overlap=0.4))
 
 
 def test_auto_keys_are_validated():
