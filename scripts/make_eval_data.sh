@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Simulate and convert the data that docs/RESULTS.md scores, into data/ (~20 min on 2 cores):
+# Simulate and convert the data that docs/RESULTS.md scores, into data/ (~5 min on 2 cores):
 #   bash scripts/make_eval_data.sh [WHAT...]
 # WHAT (default all): split (KITTI 06-10 drives -> data/bags/simNN, the validation and
 # test split), eval (the validation sets of the auto table -> data/eval/bag_*), real (the
@@ -19,6 +19,14 @@ bag() {  # bag SEQ_DIR BAG: convert once
   [[ -d "$2" ]] || "$IR" convert-kitti "$1" "$2"
 }
 
+simset() {  # simset NAME SIMULATE_ARGS...: data/eval/NAME and its bag data/eval/bag_NAME, once
+  local name=$1
+  shift
+  [[ -d data/eval/bag_$name ]] && return
+  "$IR" simulate "data/eval/$name" "$@" --quiet
+  bag "data/eval/$name" "data/eval/bag_$name"
+}
+
 for w in "${WHAT[@]}"; do
   case "$w" in
     split)
@@ -29,24 +37,15 @@ for w in "${WHAT[@]}"; do
         bag "data/sim/$s" "data/bags/sim$s"
       done ;;
     eval)
-      e=data/eval
-      [[ -d $e/bag_sim06 ]] || {
-        "$IR" simulate $e/sim06 --trajectory kitti:06 --seed 7000 --frames 140 --quiet
-        bag $e/sim06 $e/bag_sim06; }
-      [[ -d $e/bag_sim06_turned ]] || {
-        "$PY" scripts/turn_sequence.py $e/sim06 $e/sim06_turned 6
-        bag $e/sim06_turned $e/bag_sim06_turned; }
-      [[ -d $e/bag_os128 ]] || {
-        "$IR" simulate $e/os128 --config config/sim_os128.yaml --seed 979 --frames 140 --quiet
-        bag $e/os128 $e/bag_os128; }
-      [[ -d $e/bag_wide ]] || {
-        "$IR" simulate $e/wide --config config/sim_wide_handheld.yaml --seed 977 --frames 80 \
-          --set trajectory.rate_hz=2 --quiet
-        bag $e/wide $e/bag_wide; }
-      [[ -d $e/bag_robot ]] || {
-        "$IR" simulate $e/robot --config config/sim_robot.yaml --seed 978 --frames 80 \
-          --set trajectory.rate_hz=2 --quiet
-        bag $e/robot $e/bag_robot; } ;;
+      simset sim06 --trajectory kitti:06 --seed 7000 --frames 140
+      [[ -d data/eval/bag_sim06_turned ]] || {
+        "$PY" scripts/turn_sequence.py data/eval/sim06 data/eval/sim06_turned 6
+        bag data/eval/sim06_turned data/eval/bag_sim06_turned; }
+      simset os128 --config config/sim_os128.yaml --seed 979 --frames 140
+      simset wide --config config/sim_wide_handheld.yaml --seed 977 --frames 80 \
+        --set trajectory.rate_hz=2
+      simset robot --config config/sim_robot.yaml --seed 978 --frames 80 \
+        --set trajectory.rate_hz=2 ;;
     real)
       if [[ -d "$SHARED/balm_unposed" ]]; then bag "$SHARED/balm_unposed" data/bags/balm_all
       else echo "no $SHARED/balm_unposed: the real wide-FOV bag is skipped"; fi ;;
