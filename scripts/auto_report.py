@@ -1,13 +1,20 @@
 """Registration method ``auto`` against ``learned`` and FPFH on the pairs of one bag.
 
-    python scripts/auto_report.py BAG [BINS] [MAX_PAIRS_PER_BIN] [PAIR_STRIDE]
+    python scripts/auto_report.py BAG [BINS] [MAX_PAIRS_PER_BIN] [PAIR_STRIDE] [--set KEY=VALUE ...]
+    python scripts/auto_report.py BAG --stream [--set KEY=VALUE ...]
 
 Each pair runs ``learned`` and ``auto`` back to back, every scan described afresh, so
 their times share the machine's load; the ratio of median times is the cost of ``auto``.
 FPFH + SC2-PCR also runs on every pair (untimed), which gives the sweep: RR of ``auto``
 and the share of pairs that run FPFH for other ``auto_min_overlap`` /
 ``auto_min_inliers`` values, from the same numbers (the choice is a pure function of
-them; registration/auto.py).
+them; registration/auto.py).  The config is the register node's; ``--set`` overrides
+its keys as on the command line (``--set fpfh.voxel_size=0.5``).
+
+``--stream`` times the bag as the register node sees it instead: every scan in bag order
+described once on arrival and registered to the one before (its description kept), by
+``learned`` and by ``auto`` in turn on each scan; the time of a pair is that scan's
+description and registration.  Bags without poses (``/gt/pose``) give the times only.
 """
 
 import dataclasses
@@ -26,14 +33,80 @@ from integer_ros.registration.registrator import Registrator
 SWEEP = [(0.4, 100), (0.4, 30), (0.3, 30), (0.5, 100), (0.5, 30), (0.55, 30), (0.6, 30), (0.65, 30)]
 
 
+def _split_sets(argv):
+    """The positional arguments and the ``--set KEY=VALUE`` overrides."""
+    args, sets = [], []
+    it = iter(argv)
+    for a in it:
+        if a == "--set":
+            sets.append(next(it))
+        elif a.startswith("--set="):
+            sets.append(a[len("--set="):])
+        else:
+            args.append(a)
+    return args, sets
+
+
+def stream(bag: Path, sets: list[str]) -> None:
+    """Consecutive pairs, each scan described once, learned and auto in turn."""
+    from integer_ros.errors import BagError
+    from integer_ros.evaluation.metrics import MAX_RRE_DEG, MAX_RTE_M
+    from integer_ros.geometry import transform_errors
+    from integer_ros.io.bag import iter_scans, read_gt_poses
+
+    clouds = list(iter_scans(bag, topic="/points"))
+    try:
+        stamps, poses = read_gt_poses(bag, topic="/gt/pose")
+    except BagError:  # a bag without poses: times only
+        stamps, poses = [], []
+    by_stamp = {int(s): T for s, T in zip(stamps, poses)}
+    T = [by_stamp.get(int(c.stamp_ns)) for c in clouds]
+    cfg = load_config(RegisterNodeConfig, None, ["registration.method=auto", *sets])
+    regs = {m: Registrator(dataclasses.replace(
+        cfg, registration=dataclasses.replace(cfg.registration, method=m)))
+        for m in ("learned", "auto")}
+    for reg in regs.values():
+        reg.warm_up()
+    prev = dict.fromkeys(regs)
+    times = {m: [] for m in regs}
+    ok = {m: [] for m in regs}
+    ran = []
+    for k, cloud in enumerate(clouds):
+        for m, reg in regs.items():
+            t0 = time.perf_counter()
+            cur = reg.describe(cloud.points)
+            if prev[m] is not None:
+                r = reg.register_features(cur, prev[m])
+                times[m].append(time.perf_counter() - t0)
+                if m == "auto":
+                    ran.append("auto_fallback" in r.timings_ms)
+                if T[k] is not None and T[k - 1] is not None:
+                    rre, rte = transform_errors(r.T_target_source,
+                                                np.linalg.inv(T[k - 1]) @ T[k])
+                    ok[m].append(rre < MAX_RRE_DEG and rte < MAX_RTE_M)
+            prev[m] = cur
+    t_l, t_a = np.median(times["learned"]), np.median(times["auto"])
+    print(f"{bag}: {len(times['auto'])} consecutive pairs")
+    for m in regs:
+        rr = f", RR {100 * np.mean(ok[m]):.1f} %" if ok[m] else ""
+        print(f"{m:8s} median {1e3 * np.median(times[m]):.0f} ms/pair, p95 "
+              f"{1e3 * np.percentile(times[m], 95):.0f} ms{rr}")
+    print(f"median s/pair: learned {t_l:.3f}, auto {t_a:.3f}, ratio {t_a / t_l:.2f}; "
+          f"FPFH ran on {100 * np.mean(ran):.0f} % of pairs")
+
+
 def main(argv):
+    argv, sets = _split_sets(argv)
+    if "--stream" in argv:
+        argv.remove("--stream")
+        return stream(Path(argv[1]), sets)
     bag = Path(argv[1])
     edges = parse_edges(argv[2] if len(argv) > 2 else "5,10,20,30,40,50")
     per_bin = int(argv[3]) if len(argv) > 3 else 6
     stride = int(argv[4]) if len(argv) > 4 else 3
     clouds, T, _ = load_sequence(bag, "/points", "/gt/pose")
     pairs = make_pairs(T, edges, stride, per_bin)
-    cfg = load_config(RegisterNodeConfig, None, ["registration.method=auto"])
+    cfg = load_config(RegisterNodeConfig, None, ["registration.method=auto", *sets])
     auto = Registrator(cfg)
     learned = Registrator(dataclasses.replace(
         cfg, registration=dataclasses.replace(cfg.registration, method="learned")))

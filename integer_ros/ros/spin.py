@@ -10,6 +10,7 @@ torch.set_num_threads inside the worker does not help).  ``integer-ros bench
 
 from __future__ import annotations
 
+import faulthandler
 import signal
 import sys
 import threading
@@ -28,6 +29,10 @@ from rclpy.signals import SignalHandlerOptions
 
 from integer_ros.errors import IntegerRosError
 from integer_ros.ros.heap import freeze_survivors
+
+# A node still running this long after its stop signal prints every thread's stack to
+# stderr (faulthandler: also when a thread holds the GIL), so a stop that hangs says where.
+EXIT_WATCHDOG_S = 20.0
 
 
 class LoopNode:
@@ -159,7 +164,8 @@ def _spin_beside(executor: Executor, node: LoopNode) -> None:
 
 @contextmanager
 def _stop_on_signals(stop: Callable[[], None], enabled: bool):
-    """SIGINT / SIGTERM call ``stop`` once; a second one raises KeyboardInterrupt."""
+    """SIGINT / SIGTERM call ``stop`` once; a second one raises KeyboardInterrupt.  The
+    first also arms the exit watchdog (``EXIT_WATCHDOG_S``)."""
     if not enabled or threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -169,6 +175,7 @@ def _stop_on_signals(stop: Callable[[], None], enabled: bool):
         if seen:
             raise KeyboardInterrupt
         seen.append(signum)
+        faulthandler.dump_traceback_later(EXIT_WATCHDOG_S, exit=False)
         stop()
 
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
