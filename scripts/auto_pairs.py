@@ -1,6 +1,6 @@
 """Per pair of a bag without poses: what ``auto`` sees and what it chooses.
 
-    python scripts/auto_pairs.py BAG [WEIGHTS] [--per-bin 12] [--set KEY=VALUE]
+    python scripts/auto_pairs.py BAG [WEIGHTS] [--per-bin 12] [--set KEY=VALUE] [--reference chained]
 
 The pairs and FPFH + SC2-PCR + ICP references of ``scripts/posefree_compare.py`` (the
 bag's derived settings); per pair the learned result (inliers, keypoint overlap, the
@@ -10,6 +10,8 @@ keeps. The last lines give the overlaps of the right and the wrong learned poses
 the agreement (RR per time bin, mRR) that ``auto`` would reach with other
 ``auto_min_overlap`` values and with the choice by keypoints (``auto_score_voxel: 0``),
 from the same results (the choice is a pure function of them; registration/auto.py).
+``--reference chained``: the references through the consecutive scans between the two
+(posefree_compare.py's option).
 """
 
 from __future__ import annotations
@@ -27,13 +29,18 @@ def main() -> int:
     p.add_argument("weights", nargs="?", default="coarse50")
     p.add_argument("--per-bin", type=int, default=12)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--reference", choices=("direct", "chained"), default="direct")
     args = p.parse_args()
 
     from integer_ros.bench.common import voxel_override
     from integer_ros.geometry import transform_errors
     from integer_ros.model.checkpoint import checkpoint_voxel_size, resolve_checkpoint
     from integer_ros.registration.auto import is_weak
-    from integer_ros.ros.tools.adapt_experiment import _registrator, posefree_reference
+    from integer_ros.ros.tools.adapt_experiment import (
+        _registrator,
+        chained_reference,
+        posefree_reference,
+    )
     from integer_ros.train.adapt.settings import bag_settings
 
     bag = Path(args.bag)
@@ -41,6 +48,8 @@ def main() -> int:
     overrides = [o for o in bag_settings(bag).overrides() if o.split(".")[0] in keys]
     overrides.append("model.num_threads=2")
     ref = posefree_reference(bag, args.per_bin, overrides, "time")
+    if args.reference == "chained":
+        ref = chained_reference(bag, ref, overrides).reference
     overrides += args.set + voxel_override(checkpoint_voxel_size(args.weights))
     auto = _registrator(resolve_checkpoint(args.weights), overrides + [
         "registration.method=auto"])

@@ -4,7 +4,12 @@ SC2-PCR + ICP references, RR per time-gap bin and mRR (the scoring of
 at the voxel size its checkpoint records (else the one derived from the bag).
 
     python scripts/posefree_compare.py BAG default,narrow,turned [--per-bin 12] [--threads 2] \
-        [--set data.level=false]
+        [--set data.level=false] [--reference chained]
+
+``--reference chained``: the references of the same pairs go through the consecutive
+scans between them (each link FPFH + SC2-PCR + ICP, composed, then ICP of the pair;
+integer_ros/train/adapt/posefree.py), so they do not rest on any method's far pairs, and
+``fpfh`` (FPFH + SC2-PCR, no ICP) can be one of the scored rows.
 """
 
 from __future__ import annotations
@@ -21,11 +26,19 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a config override of the scored registrations (repeatable)")
+    p.add_argument("--reference", choices=("direct", "chained"), default="direct",
+                   help="references registered directly, or through the scans between")
     args = p.parse_args()
 
     from integer_ros.bench.common import voxel_override
     from integer_ros.model.checkpoint import checkpoint_voxel_size, resolve_checkpoint
-    from integer_ros.ros.tools.adapt_experiment import posefree_reference, score_posefree
+    from integer_ros.ros.tools.adapt_experiment import (
+        _registrator,
+        chained_reference,
+        posefree_reference,
+        score_posefree,
+    )
+    from integer_ros.train.adapt.posefree import score_reference
     from integer_ros.train.adapt.settings import bag_settings
 
     bag = Path(args.bag)
@@ -35,9 +48,20 @@ def main() -> int:
     overrides = [o for o in settings.overrides() if o.split(".")[0] in registration]
     overrides.append(f"model.num_threads={args.threads}")
     ref = posefree_reference(bag, args.per_bin, overrides, "time")
+    if args.reference == "chained":
+        chained = chained_reference(bag, ref, overrides)
+        agree = sum(chained.direct_agrees)
+        print(f"chained references: {len(chained.reference.pairs)} pairs "
+              f"({chained.broken} with a broken link); the direct reference agrees on "
+              f"{agree} (2 m / 5 deg)")
+        ref = chained.reference
     overrides += args.set  # the references stay FPFH + SC2-PCR + ICP of the bag's settings
     scores = {}
     for w in (w for w in args.weights.split(",") if w):
+        if w == "fpfh":
+            scores[w] = score_reference(_registrator(Path(), overrides, "fpfh"), ref)
+            print(f"scored fpfh: mRR {scores[w]['mrr']:.1f}")
+            continue
         # a network is scored on the voxels it was trained at, where its checkpoint says
         edge = voxel_override(checkpoint_voxel_size(w))
         scores.update(score_posefree({w: resolve_checkpoint(w)}, ref, overrides + edge, print))

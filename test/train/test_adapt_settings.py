@@ -96,3 +96,56 @@ def test_a_bag_without_poses_is_scored_against_fpfh_references(tmp_path):
     dist = build_reference(lambda k: seq.read(k).points, stamps, fpfh, 3, (0.0, 2.0, 4.0),
                            bin_by="distance")
     assert dist.labels() == ["[0,2) m", "[2,4) m"] and dist.pairs
+
+
+def test_compose_links_chains_consecutive_poses_either_way():
+    from integer_ros.geometry import make_transform, rotation_about_axis
+    from integer_ros.train.adapt.posefree import compose_links
+
+    rng = np.random.default_rng(3)
+    T_world = [make_transform(rotation_about_axis(rng.normal(size=3), rng.uniform(-1, 1)),
+                              rng.normal(size=3) * 5) for _ in range(6)]
+    links = {k: np.linalg.inv(T_world[k + 1]) @ T_world[k] for k in range(5)}  # T_(k+1)_k
+    for i, j in ((0, 1), (1, 4), (0, 5)):
+        assert np.allclose(compose_links(links, i, j), np.linalg.inv(T_world[j]) @ T_world[i])
+    assert np.allclose(compose_links(links, 2, 2), np.eye(4))
+
+
+def test_chained_references_lie_near_the_simulated_truth(tmp_path):
+    """Through the consecutive scans (FPFH + SC2-PCR + ICP links, ICP of the pair) every
+    reference of a simulated drive lies near the simulator's truth."""
+    sim = pytest.importorskip("integer_ros.sim")
+    pytest.importorskip("open3d")
+    from integer_ros.config import RegistratorConfig, load_config
+    from integer_ros.geometry import transform_errors
+    from integer_ros.io.kitti import open_sequence
+    from integer_ros.registration.icp import refine_point_to_plane
+    from integer_ros.registration.registrator import Registrator
+    from integer_ros.train.adapt.posefree import build_reference, chain_reference
+
+    out = tmp_path / "sim"
+    sim.simulate_sequence(sim.load_sim_config(None, [
+        "trajectory.source=procedural", "trajectory.frames=12", "sensor.preset=vlp16",
+        "seed=0"]), out)
+    seq = open_sequence(out)
+    stamps = np.round(seq.times * 1e9).astype(np.int64)
+    fpfh = Registrator(load_config(RegistratorConfig, None, [
+        "data.max_points=5000", "matching.num_samples=1000", "registration.min_inliers=20",
+        "registration.method=fpfh", "registration.icp_refine=true"]))
+    direct = build_reference(lambda k: seq.read(k).points, stamps, fpfh, 3,
+                             (0.0, 0.2, 0.4, 0.6, 1.0))
+    links = []
+
+    def refine(source, target, T_init):
+        links.append(T_init)
+        return refine_point_to_plane(source, target, T_init, 0.6, 0.3)
+
+    chained = chain_reference(direct, lambda k: seq.read(k).points, fpfh, refine)
+    ref = chained.reference
+    assert chained.broken == 0 and ref.pairs == direct.pairs and ref.bins == direct.bins
+    assert len(links) == len(ref.pairs) == len(chained.composed) == len(chained.direct_agrees)
+    gt = seq.poses
+    for (i, j), T, T0 in zip(ref.pairs, ref.T_ref, chained.composed):
+        rre, rte = transform_errors(T, np.linalg.inv(gt[j]) @ gt[i])
+        assert rte < 0.3 and rre < 1.0, ((i, j), rte, rre)
+        assert transform_errors(T0, T)[1] < 0.3  # ICP only refines the composed pose

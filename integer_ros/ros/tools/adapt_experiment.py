@@ -246,6 +246,24 @@ def posefree_reference(bag: Path, per_bin: int, overrides: list[str], bin_by: st
                            per_bin, edges, bin_by)
 
 
+def chained_reference(bag: Path, direct, overrides: list[str]):
+    """:func:`posefree_reference`'s pairs with references through the consecutive scans
+    between them (posefree.chain_reference): FPFH + SC2-PCR + ICP links, ICP of the pair."""
+    from integer_ros.io.bag import iter_scans
+    from integer_ros.registration.icp import refine_point_to_plane
+    from integer_ros.train.adapt.posefree import chain_reference
+
+    clouds = [c.points for c in iter_scans(bag, topic="/points")]
+    fpfh = _registrator(Path(), [*overrides, "registration.icp_refine=true"], "fpfh")
+    r = fpfh.cfg
+
+    def refine(source, target, T_init):
+        return refine_point_to_plane(source, target, T_init, r.registration.icp_threshold,
+                                     r.data.voxel_size)
+
+    return chain_reference(direct, lambda k: clouds[k], fpfh, refine)
+
+
 def score_posefree(checkpoints: dict[str, Path], ref, overrides: list[str],
                    log: Callable[[str], None]) -> dict[str, dict]:
     """Each checkpoint on the pose-free reference pairs."""

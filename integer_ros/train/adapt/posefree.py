@@ -2,6 +2,12 @@
 with a reference pose from FPFH + SC2-PCR + ICP computed once, against which any
 checkpoint is scored (the held-out counterpart of the probe set).
 
+A direct reference registers the pair itself, so it is only as good as FPFH on pairs far
+apart, and FPFH cannot be scored against it.  :func:`chain_reference` makes references
+that do not depend on any method's far pairs: the consecutive scans between the two
+(each link FPFH + SC2-PCR + ICP, a near pair every method registers) composed into a
+first pose, which ICP on the pair itself then refines.
+
 Bins: KITTI's 5-50 m distance bins fit a car; a hand-held or indoor sensor moves a few
 metres in seconds, so the default bins are 2 s wide up to 10 s (or 2 m wide up to 10 m).
 """
@@ -90,6 +96,70 @@ def build_reference(clouds_of, stamps_ns: np.ndarray, registrator, per_bin: int 
             ref.T_ref.append(T)
             ref.bins.append(b)
     return ref
+
+
+@dataclass
+class ChainedReference:
+    """References composed from consecutive links (:func:`chain_reference`)."""
+
+    reference: PosefreeReference  # the pairs whose chain closed, with the refined poses
+    composed: list[np.ndarray] = field(default_factory=list)  # each pair's pose before ICP
+    direct_agrees: list[bool] = field(default_factory=list)  # the direct reference agreed
+    broken: int = 0  # pairs dropped: a link of their chain did not converge
+
+
+def compose_links(links: dict[int, np.ndarray], i: int, j: int) -> np.ndarray:
+    """``T_j_i`` from ``links[k] = T_(k+1)_k`` (scan k registered to scan k + 1), i < j."""
+    T = np.eye(4)
+    for k in range(i, j):
+        T = links[k] @ T
+    return T
+
+
+def chain_reference(direct: PosefreeReference, clouds_of, registrator, refine) -> ChainedReference:
+    """References for ``direct``'s pairs through the consecutive scans between them.
+
+    Args:
+        direct: the pairs (and their direct references, compared with the chained ones).
+        clouds_of: ``index -> (N, 3)`` points of scan ``index`` (every scan between the
+            pairs' ends is registered to the next).
+        registrator: the FPFH + SC2-PCR + ICP registrator of the direct references.
+        refine: ``(source_points, target_points, T_init) -> T``: ICP of a pair (the
+            registrator's prepared points) from the composed pose.
+    """
+    ref = PosefreeReference({}, direct.stamps_ns, edges=direct.edges, bin_by=direct.bin_by,
+                            dropped=direct.dropped)
+    out = ChainedReference(ref)
+    desc: dict[int, object] = {}
+    links: dict[int, np.ndarray | None] = {}
+
+    def describe(k):
+        if k not in desc:
+            desc[k] = registrator.describe(clouds_of(k))
+        return desc[k]
+
+    def link(k):
+        if k not in links:
+            res = registrator.register_features(describe(k), describe(k + 1))
+            links[k] = np.asarray(res.T_target_source) if res.converged else None
+        return links[k]
+
+    for (i, j), T_direct, b in zip(direct.pairs, direct.T_ref, direct.bins):
+        lo, hi = min(i, j), max(i, j)
+        if any(link(k) is None for k in range(lo, hi)):
+            out.broken += 1
+            continue
+        T = compose_links(links, lo, hi)
+        T = T if i < j else np.linalg.inv(T)
+        ref.clouds.setdefault(i, direct.clouds[i])
+        ref.clouds.setdefault(j, direct.clouds[j])
+        ref.pairs.append((i, j))
+        ref.T_ref.append(np.asarray(refine(describe(i).points, describe(j).points, T)))
+        ref.bins.append(b)
+        out.composed.append(T)
+        rre, rte = transform_errors(np.asarray(T_direct), ref.T_ref[-1])
+        out.direct_agrees.append(bool(rre < RR_ROT_DEG and rte < RR_TRANS_M))
+    return out
 
 
 def score_reference(registrator, ref: PosefreeReference, agree_trans_m: float = 0.6,
