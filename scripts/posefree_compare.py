@@ -31,6 +31,7 @@ def main() -> int:
     args = p.parse_args()
 
     from integer_ros.bench.common import voxel_override
+    from integer_ros.geometry import transform_errors
     from integer_ros.model.checkpoint import checkpoint_voxel_size, resolve_checkpoint
     from integer_ros.ros.tools.adapt_experiment import (
         _registrator,
@@ -51,15 +52,20 @@ def main() -> int:
     if args.reference == "chained":
         chained = chained_reference(bag, ref, overrides)
         agree = sum(chained.direct_agrees)
+        moved = [transform_errors(T0, T) for T0, T in zip(chained.composed,
+                                                         chained.reference.T_ref)]
         print(f"chained references: {len(chained.reference.pairs)} pairs "
-              f"({chained.broken} with a broken link); the direct reference agrees on "
-              f"{agree} (2 m / 5 deg)")
+              f"({chained.broken} with a broken link); ICP moved the composed poses by at "
+              f"most {max((m[1] for m in moved), default=0):.2f} m and "
+              f"{max((m[0] for m in moved), default=0):.2f} deg; the direct reference "
+              f"agrees on {agree} (2 m / 5 deg)")
         ref = chained.reference
     overrides += args.set  # the references stay FPFH + SC2-PCR + ICP of the bag's settings
     scores = {}
     for w in (w for w in args.weights.split(",") if w):
         if w == "fpfh":
-            scores[w] = score_reference(_registrator(Path(), overrides, "fpfh"), ref)
+            fpfh = _registrator(Path(), [*overrides, "registration.method=fpfh"], "fpfh")
+            scores[w] = score_reference(fpfh, ref)  # FPFH whatever --set says of the method
             print(f"scored fpfh: mRR {scores[w]['mrr']:.1f}")
             continue
         # a network is scored on the voxels it was trained at, where its checkpoint says
