@@ -143,6 +143,40 @@ def _candidates(q0, q1, q2, g_pts, g_keys, lo, cell, dims, r2, buf_i, buf_d):
     return count, buf_i, buf_d
 
 
+# The max_nn-th nearest of a query's candidates is found by counting them in buckets of
+# squared distance below the radius (on a surface they spread evenly there), then sorting
+# the one bucket that holds it: two passes and a few values sorted, where a partition of
+# every candidate cost half of a 2.5 m / 100-neighbour search (one allocation a query).
+_SELECT_BUCKETS = 64
+
+
+@_jit
+def _kth_smallest(values, count, k, limit, hist, scratch):
+    """The ``k``-th smallest (0-based) of ``values[:count]``, all in ``[0, limit)``;
+    ``hist`` (``_SELECT_BUCKETS``) and ``scratch`` are work space (scratch grown when a
+    bucket needs more)."""
+    nb = hist.shape[0]
+    scale = nb / limit
+    hist[:] = 0
+    for t in range(count):
+        hist[min(int(values[t] * scale), nb - 1)] += 1
+    below = 0
+    b = 0
+    while below + hist[b] <= k:
+        below += hist[b]
+        b += 1
+    m = 0
+    if hist[b] > scratch.shape[0]:
+        scratch = np.empty(2 * hist[b], np.float64)
+    for t in range(count):
+        if min(int(values[t] * scale), nb - 1) == b:
+            scratch[m] = values[t]
+            m += 1
+    chosen = scratch[:m]
+    chosen.sort()
+    return chosen[k - below]
+
+
 @_pjit
 def _knn_rows(queries, g_pts, g_order, g_keys, lo, cell, dims, r2, max_nn, out_i, out_d,
               out_n):
@@ -153,6 +187,8 @@ def _knn_rows(queries, g_pts, g_order, g_keys, lo, cell, dims, r2, max_nn, out_i
     for c in _prange((n + chunk - 1) // chunk):
         buf_i = np.empty(max(4 * max_nn, 64), np.int64)
         buf_d = np.empty(max(4 * max_nn, 64), np.float64)
+        hist = np.empty(_SELECT_BUCKETS, np.int64)
+        scratch = np.empty(64, np.float64)
         for q in range(c * chunk, min(n, (c + 1) * chunk)):
             count, buf_i, buf_d = _candidates(queries[q, 0], queries[q, 1], queries[q, 2],
                                               g_pts, g_keys, lo, cell, dims, r2, buf_i, buf_d)
@@ -162,7 +198,7 @@ def _knn_rows(queries, g_pts, g_order, g_keys, lo, cell, dims, r2, max_nn, out_i
                     out_d[q, t] = buf_d[t]
                 out_n[q] = count
                 continue
-            cut = np.partition(buf_d[:count], max_nn - 1)[max_nn - 1]  # the max_nn-th
+            cut = _kth_smallest(buf_d, count, max_nn - 1, r2, hist, scratch)  # the max_nn-th
             k = 0
             for t in range(count):  # nearer than the cut, then ties at it (grid order)
                 if buf_d[t] < cut:

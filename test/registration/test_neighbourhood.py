@@ -34,6 +34,23 @@ def test_radius_knn_returns_open3d_hybrid_neighbourhoods(keypoints):
         assert np.all(idx[i, k:] == -1)
 
 
+@pytest.mark.parametrize("spread", ["even", "one bucket", "ties", "near the limit"])
+def test_kth_smallest_is_the_partitions(spread):
+    """The bucketed selection of radius_knn gives np.partition's k-th value for every k,
+    also with every value in one bucket (its work space grows) and with ties."""
+    rng = np.random.default_rng(5)
+    limit = 6.25
+    values = {"even": rng.uniform(0, limit, 300),
+              "one bucket": rng.uniform(1.0, 1.0 + limit / 200, 300),
+              "ties": rng.choice([0.0, 0.5, 0.5, 2.0, 6.0], 300),
+              "near the limit": np.nextafter(limit, 0) - rng.uniform(0, 1e-12, 300)}[spread]
+    buf = np.concatenate([values, rng.uniform(0, limit, 50)])  # past count: not read
+    hist = np.empty(nb._SELECT_BUCKETS, np.int64)
+    for k in (0, 1, 99, 150, 299):
+        got = nb._kth_smallest(buf, 300, k, limit, hist, np.empty(4, np.float64))
+        assert got == np.partition(values, k)[k]
+
+
 def test_radius_knn_of_queries_outside_the_points():
     pts = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 1, 0]])
     queries = np.array([[0.2, 0, 0], [50.0, -50, 9], [-3.0, 0, 0], [0.0, 0, 0.99]])
