@@ -57,8 +57,8 @@
       yaw_switch_margin: 0.05
       overlap_height: 0.7
       pose_alternatives: 0
-      auto_min_inliers: 30     # method auto: FPFH also runs below this many inliers,
-      auto_min_overlap: 0.5    # or below this above-ground overlap (or not converged)
+      auto_min_inliers: 5      # method auto: FPFH also runs below this many inliers,
+      auto_min_overlap: 0.5    # or below this above-ground overlap (or a degenerate scene)
       auto_switch_margin: 0.02 # FPFH's pose needs this much more overlap to replace it
       auto_score_voxel: 0.15   # the choice scores the scans' points at this voxel, within it (m)
     node:

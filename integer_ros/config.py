@@ -166,14 +166,15 @@ class RegistrationConfig:
     # when yaw_priors_deg is set or this is > 0.
     pose_alternatives: int = 0
     # method "auto" (registration/auto.py): a learned result is weak, and FPFH + SC2-PCR
-    # runs too, when it did not converge, has fewer inliers than auto_min_inliers or
-    # overlaps less above-ground structure than auto_min_overlap. Not given: a wrong
-    # pose still finds 30-80 inliers on road structure (yaw_priors.py); right HDL-64
-    # poses overlap 0.35-0.88 on val sim 07, wrong ones at most 0.28; in the clutter of
-    # the real wide-FOV scans of the shared data the shipped weights' wrong poses overlap
-    # up to 0.67, right ones from 0.50: at 0.55 auto agrees with FPFH's references on
-    # 96.0 % of them, 92.7 at 0.5, the simulated validation sets read the same
-    # (docs/RESULTS.md, "The choice in clutter").
+    # runs too, when its scene does not constrain the pose (min_constraint_ratio), it has
+    # fewer inliers than auto_min_inliers or it overlaps less above-ground structure than
+    # auto_min_overlap. Not given: a wrong pose still finds 30-80 inliers on road
+    # structure (yaw_priors.py), so the overlap judges: right HDL-64 poses overlap
+    # 0.35-0.88 on val sim 07, wrong ones at most 0.28; on the real wide-FOV scans of the
+    # shared data, against references through their consecutive scans, the shipped
+    # weights' wrong poses overlap at most 0.54, right ones from 0.52: below 0.55 every
+    # wrong one is weak and auto is at or above FPFH + SC2-PCR at every time gap
+    # (docs/RESULTS.md, "The choice in clutter"). 100 inliers of the CLI's 5000 samples.
     auto_min_inliers: int = 100
     auto_min_overlap: float = 0.55
     auto_switch_margin: float = 0.02  # FPFH's pose needs this much more overlap to win
@@ -524,15 +525,16 @@ class RegisterNodeConfig(RegistratorConfig):
     # hand-held set 10.4 / 8.8 / 8.0), and registering takes ~26 ms in the node instead
     # of ~34 at 1500 (docs/RESULTS.md, "The register node at 10 Hz")
     matching: MatchingConfig = field(default_factory=lambda: MatchingConfig(num_samples=1200))
-    # auto's inlier bar: the CLI's 100 of 5000 at the inlier ratio of 1500 samples, kept
-    # at 1200 (the sample bag's consecutive pairs: 159-336 inliers at 1200, 233-463 at
-    # 1500).  At 100 a scan 4-8 scans behind its target (a replay at 10 Hz that drops
-    # some) called FPFH on most pairs of the sample bag and fell further behind
-    # (docs/RESULTS.md, "The register node at 10 Hz").  Weak below 0.5 overlap, not the
-    # CLI's 0.55: coarse50 agrees with the real wide-FOV references on 94.0 % either way,
-    # and 0.55 runs FPFH on more pairs
+    # auto's inlier floor 5: at 1200 samples on the 0.5 m grid right learned poses of
+    # hand-held and small-robot pairs keep 5-18 inliers at overlaps of 0.5-0.94, and no
+    # wrong one overlaps 0.5 on the five simulated validation sets, the sample bag and the
+    # real wide-FOV scans, so a higher bar only runs FPFH on right poses (the robot set's
+    # pairs: on 22 of 24 at 30 inliers, 8 at 5;
+    # docs/RESULTS.md, "auto").  Weak below 0.5 overlap, not the CLI's 0.55: coarse50's
+    # wrong poses on the real wide-FOV scans overlap at most 0.49, and 0.55 runs FPFH on
+    # more pairs
     registration: RegistrationConfig = field(
-        default_factory=lambda: RegistrationConfig(auto_min_inliers=30, auto_min_overlap=0.5))
+        default_factory=lambda: RegistrationConfig(auto_min_inliers=5, auto_min_overlap=0.5))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 
 

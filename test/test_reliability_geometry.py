@@ -100,6 +100,7 @@ def test_degenerate_scene_is_not_a_confident_wrong_pose(registrators, path, name
         if name != "few_points":  # 8 points: no neighbourhoods, ratio 0 as well
             assert min(reg.describe(source).constraint_ratio,
                        reg.describe(target).constraint_ratio) < 0.01, name
+        assert not result.constrained  # what auto's weakness reads (auto.py)
         if result.converged:
             rre, rte = transform_errors(result.T_target_source, T_gt)
             assert rte < RTE_OK_M and rre < RRE_OK_DEG, (name, path, seed, rre, rte,
@@ -118,4 +119,4 @@ def test_a_rich_scene_is_constrained_and_still_converges():
     assert min(src.constraint_ratio, tgt.constraint_ratio) > 0.05
     result = reg.register_features(src, tgt)
     rre, rte = transform_errors(result.T_target_source, np.linalg.inv(T0) @ T3)
-    assert result.converged and rte < 0.3 and rre < 1.0
+    assert result.converged and result.constrained and rte < 0.3 and rre < 1.0

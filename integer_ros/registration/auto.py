@@ -1,9 +1,11 @@
 """``registration.method: auto``: the learned path, and the classical one when it is weak.
 
 The learned student registers first.  Its result is judged without any pose: enough
-SC2-PCR inliers (``auto_min_inliers``), a scene that constrains every direction
-(``min_constraint_ratio``, degeneracy.py, inside ``converged``) and enough above-ground
-overlap (``auto_min_overlap``, overlap.py).  Only a weak result also runs FPFH + SC2-PCR;
+above-ground overlap of its keypoints (``auto_min_overlap``, overlap.py), a scene that
+constrains every direction (``min_constraint_ratio``, degeneracy.py) and a floor of
+SC2-PCR inliers (``auto_min_inliers``; not ``min_inliers``, the bar of ``converged``: on
+the validation sets a wrong learned pose never overlaps 0.5, while right ones of
+hand-held and robot pairs at the node's 0.5 m grid keep as few as 5 inliers).  Only a weak result also runs FPFH + SC2-PCR;
 both poses are then scored by the same above-ground overlap of the scans' points at
 ``auto_score_voxel`` (a finer score than the keypoints': in clutter a pose turned tens of
 degrees still lands most keypoints near some surface), and the FPFH pose replaces the
@@ -21,7 +23,7 @@ from integer_ros.config import RegistrationConfig
 
 def is_weak(result, cfg: RegistrationConfig) -> bool:
     """Whether a learned result needs the FPFH path too (``result.overlap`` is set)."""
-    return (not result.converged or result.num_inliers < cfg.auto_min_inliers
+    return (not result.constrained or result.num_inliers < cfg.auto_min_inliers
             or not result.overlap >= cfg.auto_min_overlap)  # NaN overlap: weak
 
 

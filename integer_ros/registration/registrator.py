@@ -99,6 +99,9 @@ class RegistrationResult:
     fallback_overlap: float = float("nan")
     # runner-up poses of this attempt (not serialised; registration.pose_alternatives)
     alternatives: list = field(default_factory=list, repr=False)
+    # both scans constrain every direction (degeneracy.py, min_constraint_ratio): part of
+    # ``converged``, and what auto's weakness reads of it besides its own inlier bar
+    constrained: bool = True
 
     def to_dict(self) -> dict:
         return {
@@ -516,11 +519,11 @@ class Registrator:
         converged = inliers >= r.min_inliers and ratio >= r.min_inlier_ratio and constrained
         return RegistrationResult(T, bool(converged), inliers, float(ratio), n_corr,
                                   method or source.kind + "+sc2pcr", source.model_id,
-                                  _with_total(timings))
+                                  _with_total(timings), constrained=bool(constrained))
 
     def _failed(self, source, n_corr, timings) -> RegistrationResult:
         return RegistrationResult(np.eye(4), False, 0, 0.0, n_corr, source.kind,
-                                  source.model_id, _with_total(timings))
+                                  source.model_id, _with_total(timings), constrained=False)
 
 
 def _described_level(model, pts: np.ndarray, voxel_size: float, choose, device,

@@ -74,18 +74,23 @@ def test_weak_learned_result_takes_the_fpfh_pose(sim_pair, random_checkpoint):  
     assert source.fallback is kept
 
 
-def _result(converged=True, inliers=200, overlap=0.6, choice=None):
+def _result(converged=True, inliers=200, overlap=0.6, choice=None, constrained=True):
     return RegistrationResult(np.eye(4), converged, inliers, 0.1, 1000, "m",
                               overlap=overlap,
-                              choice_overlap=overlap if choice is None else choice)
+                              choice_overlap=overlap if choice is None else choice,
+                              constrained=constrained)
 
 
 def test_weakness_and_choice_follow_the_pose_free_score():
     r = RegistrationConfig(method="auto", auto_min_inliers=100, auto_min_overlap=0.4,
                            auto_switch_margin=0.02)
     assert not is_weak(_result(), r)
-    assert is_weak(_result(converged=False), r)
+    assert is_weak(_result(converged=False, constrained=False), r)  # a degenerate scene
     assert is_weak(_result(inliers=99), r)
+    # below min_inliers (not converged) but above auto's own floor, overlapping: not weak
+    floor = dataclasses.replace(r, auto_min_inliers=5)
+    assert not is_weak(_result(converged=False, inliers=8), floor)
+    assert is_weak(_result(converged=False, inliers=4), floor)
     assert is_weak(_result(overlap=0.39), r)
     assert is_weak(_result(overlap=float("nan")), r)
     assert fpfh_wins(_result(overlap=0.3), _result(overlap=0.33), 0.02)
