@@ -30,7 +30,8 @@ from integer_ros.evaluation.replay import load_sequence
 from integer_ros.registration.auto import is_weak, keeps_fpfh
 from integer_ros.registration.registrator import Registrator
 
-SWEEP = [(0.4, 100), (0.4, 30), (0.3, 30), (0.5, 100), (0.5, 30), (0.55, 30), (0.6, 30), (0.65, 30)]
+SWEEP = [(0.4, 100), (0.5, 100), (0.55, 100), (0.5, 30), (0.3, 5), (0.4, 5), (0.5, 5),
+         (0.55, 5), (0.6, 5), (0.65, 5)]  # (auto_min_overlap, auto_min_inliers); the node's: 0.5, 5
 
 
 def _split_sets(argv):
