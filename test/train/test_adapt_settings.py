@@ -58,23 +58,36 @@ def test_balm_bag_settings_when_the_data_is_there(shared_data, tmp_path):
     assert s.values["data.voxel_size"] == 0.3  # ~9000 occupied 0.3 m voxels a scan
 
 
-def test_a_bag_without_poses_is_scored_against_fpfh_references(tmp_path):
+BASE = ["data.max_points=5000", "matching.num_samples=1000", "registration.min_inliers=20"]
+
+
+@pytest.fixture(scope="module")
+def vlp16_drive(tmp_path_factory):
+    """A simulated VLP-16 drive of 12 scans (0.1 s apart), its stamps and an FPFH +
+    SC2-PCR + ICP registrator: what the pose-free references are made with."""
     sim = pytest.importorskip("integer_ros.sim")
     pytest.importorskip("open3d")
     from integer_ros.config import RegistratorConfig, load_config
     from integer_ros.io.kitti import open_sequence
     from integer_ros.registration.registrator import Registrator
-    from integer_ros.train.adapt.posefree import build_reference, score_reference
 
-    out = tmp_path / "sim"
+    out = tmp_path_factory.mktemp("vlp16") / "sim"
     sim.simulate_sequence(sim.load_sim_config(None, [
         "trajectory.source=procedural", "trajectory.frames=12", "sensor.preset=vlp16",
         "seed=0"]), out)
     seq = open_sequence(out)
     stamps = np.round(seq.times * 1e9).astype(np.int64)
-    base = ["data.max_points=5000", "matching.num_samples=1000", "registration.min_inliers=20"]
-    fpfh = Registrator(load_config(RegistratorConfig, None, base + [
+    fpfh = Registrator(load_config(RegistratorConfig, None, BASE + [
         "registration.method=fpfh", "registration.icp_refine=true"]))
+    return seq, stamps, fpfh
+
+
+def test_a_bag_without_poses_is_scored_against_fpfh_references(vlp16_drive):
+    from integer_ros.config import RegistratorConfig, load_config
+    from integer_ros.registration.registrator import Registrator
+    from integer_ros.train.adapt.posefree import build_reference, score_reference
+
+    seq, stamps, fpfh = vlp16_drive
     edges = (0.0, 0.2, 0.4, 0.6)  # 0.1 s scans: bins of 2 scans
     ref = build_reference(lambda k: seq.read(k).points, stamps, fpfh, 3, edges)
     assert ref.pairs and set(ref.bins) <= {0, 1, 2} and len(ref.clouds) <= len(seq)
@@ -91,7 +104,7 @@ def test_a_bag_without_poses_is_scored_against_fpfh_references(tmp_path):
     # FPFH scores itself perfectly; a random network does not
     self_score = score_reference(fpfh, ref)
     assert self_score["mrr"] == 100.0 and self_score["pairs"] == len(ref.pairs)
-    rand = Registrator(load_config(RegistratorConfig, None, base + ["model.checkpoint=none"]))
+    rand = Registrator(load_config(RegistratorConfig, None, BASE + ["model.checkpoint=none"]))
     assert rand.method == "fpfh"  # no weights: the classical fallback, scores as FPFH
     dist = build_reference(lambda k: seq.read(k).points, stamps, fpfh, 3, (0.0, 2.0, 4.0),
                            bin_by="distance")
@@ -111,27 +124,14 @@ def test_compose_links_chains_consecutive_poses_either_way():
     assert np.allclose(compose_links(links, 2, 2), np.eye(4))
 
 
-def test_chained_references_lie_near_the_simulated_truth(tmp_path):
+def test_chained_references_lie_near_the_simulated_truth(vlp16_drive):
     """Through the consecutive scans (FPFH + SC2-PCR + ICP links, ICP of the pair) every
     reference of a simulated drive lies near the simulator's truth."""
-    sim = pytest.importorskip("integer_ros.sim")
-    pytest.importorskip("open3d")
-    from integer_ros.config import RegistratorConfig, load_config
     from integer_ros.geometry import transform_errors
-    from integer_ros.io.kitti import open_sequence
     from integer_ros.registration.icp import refine_point_to_plane
-    from integer_ros.registration.registrator import Registrator
     from integer_ros.train.adapt.posefree import build_reference, chain_reference
 
-    out = tmp_path / "sim"
-    sim.simulate_sequence(sim.load_sim_config(None, [
-        "trajectory.source=procedural", "trajectory.frames=12", "sensor.preset=vlp16",
-        "seed=0"]), out)
-    seq = open_sequence(out)
-    stamps = np.round(seq.times * 1e9).astype(np.int64)
-    fpfh = Registrator(load_config(RegistratorConfig, None, [
-        "data.max_points=5000", "matching.num_samples=1000", "registration.min_inliers=20",
-        "registration.method=fpfh", "registration.icp_refine=true"]))
+    seq, stamps, fpfh = vlp16_drive
     direct = build_reference(lambda k: seq.read(k).points, stamps, fpfh, 3,
                              (0.0, 0.2, 0.4, 0.6, 1.0))
     links = []
