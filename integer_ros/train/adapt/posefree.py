@@ -151,13 +151,19 @@ def chain_reference(direct: PosefreeReference, clouds_of, registrator, refine) -
             continue
         T = compose_links(links, lo, hi)
         T = T if i < j else np.linalg.inv(T)
+        T_ref = np.asarray(refine(describe(i).points, describe(j).points, T))
+        if direct.bin_by == "distance":  # binned by this reference's distance
+            b = int(np.searchsorted(ref.edges, float(np.linalg.norm(T_ref[:3, 3])),
+                                    side="right")) - 1
+            if not 0 <= b < len(ref.edges) - 1:
+                continue
         ref.clouds.setdefault(i, direct.clouds[i])
         ref.clouds.setdefault(j, direct.clouds[j])
         ref.pairs.append((i, j))
-        ref.T_ref.append(np.asarray(refine(describe(i).points, describe(j).points, T)))
+        ref.T_ref.append(T_ref)
         ref.bins.append(b)
         out.composed.append(T)
-        rre, rte = transform_errors(np.asarray(T_direct), ref.T_ref[-1])
+        rre, rte = transform_errors(np.asarray(T_direct), T_ref)
         out.direct_agrees.append(bool(rre < RR_ROT_DEG and rte < RR_TRANS_M))
     return out
 
