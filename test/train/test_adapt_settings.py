@@ -149,9 +149,10 @@ def test_chained_references_lie_near_the_simulated_truth(vlp16_drive):
         rre, rte = transform_errors(T, np.linalg.inv(gt[j]) @ gt[i])
         assert rte < 0.3 and rre < 1.0, ((i, j), rte, rre)
         assert transform_errors(T0, T)[1] < 0.3  # ICP only refines the composed pose
-    # distance bins: by the chained reference's own translation
+    # distance bins: by the chained reference's own translation (here ~5 m, where the
+    # direct FPFH references of the same pairs slide to ~0.3 m on the street's rings)
     by_distance = build_reference(lambda k: seq.read(k).points, stamps, fpfh, 3,
-                                  (0.0, 2.0, 4.0), bin_by="distance")
+                                  (0.0, 4.0, 8.0), bin_by="distance")
     chained = chain_reference(by_distance, lambda k: seq.read(k).points, fpfh, refine)
     edges = chained.reference.edges
     assert chained.reference.pairs
