@@ -62,6 +62,9 @@ def add_verbs(sub) -> None:
     p.add_argument("--bin-by", choices=("time", "distance"), default="time",
                    help="test bag without poses: bins of 2 s up to 10 s, or of 2 m up to "
                         "10 m of the reference translation")
+    p.add_argument("--reference", choices=("direct", "chained"), default="direct",
+                   help="test bag without poses: references registered directly (FPFH + "
+                        "SC2-PCR + ICP), or through the consecutive scans between the two")
     p.add_argument("--ready-timeout", type=float, default=300.0, help="s for the adapt node")
     p.add_argument("--out", default="results")
     p.add_argument("--score-only", type=Path, default=None, metavar="RUN_DIR",

@@ -58,6 +58,7 @@ class ExperimentOptions:
     max_pairs_per_bin: int = 10
     pair_stride: int = 1  # with poses: one target frame every N
     bin_by: str = "time"  # without poses: "time" (s) | "distance" (m) bins
+    reference: str = "direct"  # without poses: "direct" | "chained" (posefree.chain_reference)
     ready_timeout: float = 300.0  # s for the adapt node
     out: str = "results"
     score_only: Path | None = None  # score an earlier run's folder, no adaptation
@@ -351,11 +352,16 @@ def run_adapt_experiment(opts: ExperimentOptions, log: Callable[[str], None] | N
     ref = None
     if not with_gt:  # before the nodes: the reference needs no weights
         # the reference's own matching: a scoring override (e.g. fewer samples) is not its
-        ref = posefree_reference(opts.test_bag, opts.max_pairs_per_bin,
-                                 [o for o in eval_set if o.startswith(("data.", "sc2pcr."))],
-                                 opts.bin_by)
+        ref_set = [o for o in eval_set if o.startswith(("data.", "sc2pcr."))]
+        ref = posefree_reference(opts.test_bag, opts.max_pairs_per_bin, ref_set, opts.bin_by)
         log(f"test bag without poses: {len(ref.pairs)} pairs with an FPFH + SC2-PCR + ICP "
             f"reference ({ref.dropped} dropped: not converged), bins {', '.join(ref.labels())}")
+        if opts.reference == "chained":
+            chained = chained_reference(opts.test_bag, ref, ref_set)
+            ref = chained.reference
+            log(f"references through the consecutive scans: {len(ref.pairs)} pairs "
+                f"({chained.broken} with a broken link); the direct reference agrees on "
+                f"{sum(chained.direct_agrees)}")
     if opts.score_only is not None:
         out = opts.score_only
         run = recorded_run(out)
@@ -374,8 +380,10 @@ def run_adapt_experiment(opts: ExperimentOptions, log: Callable[[str], None] | N
         table = format_table([(label, scores[n]) for label, n in rows])
     else:
         scores = score_posefree(names, ref, eval_set, log)
-        metric, key = "mRR against FPFH + SC2-PCR references, pose-free (%)", "mrr"
-        table = format_posefree([(label, scores[n]) for label, n in rows])
+        against = ("references through the consecutive scans" if opts.reference == "chained"
+                   else "FPFH + SC2-PCR references")
+        metric, key = f"mRR against {against}, pose-free (%)", "mrr"
+        table = format_posefree([(label, scores[n]) for label, n in rows], against)
     labels = {p.stem: _pseudo_labels(p) for p in kept}
     curve = [(0.0, scores["before"][key])] + [
         ((p.stat().st_mtime - run["t0"]) / 60.0, scores[p.stem][key]) for p in kept]

@@ -197,8 +197,10 @@ def score_reference(registrator, ref: PosefreeReference, agree_trans_m: float = 
             float("nan"), "pairs": len(rows)}
 
 
-def format_posefree(rows: list[tuple[str, dict]]) -> str:
-    """One line per (name, score_reference dict): RR per bin, then the means."""
+def format_posefree(rows: list[tuple[str, dict]],
+                    against: str = "FPFH + SC2-PCR + ICP references") -> str:
+    """One line per (name, score_reference dict): RR per bin, then the means; ``against``
+    names the references in the legend."""
     labels = list(dict.fromkeys(k for _, s in rows for k in s["bins"]))
     width = max(10, *(len(n) for n, _ in rows))
     head = f"{'weights':<{width}} | " + " | ".join(f"{lab:>11}" for lab in labels) + \
@@ -209,6 +211,6 @@ def format_posefree(rows: list[tuple[str, dict]]) -> str:
                  for lab in labels]
         lines.append(f"{name:<{width}} | " + " | ".join(cells) +
                      f" | {s['mrr']:>4.1f} | {s['magree']:>5.1f}")
-    lines.append("RR per bin (%): within 2 m / 5 deg of the FPFH + SC2-PCR + ICP reference; "
+    lines.append(f"RR per bin (%): within 2 m / 5 deg of the {against}; "
                  "mAgree: within the probe's tighter thresholds")
     return "\n".join(lines)

@@ -80,13 +80,15 @@ def test_experiment_on_a_bag_without_poses_derives_settings_and_scores_pose_free
                str(unposed_bag), "--test-bag", str(unposed_bag), "--minutes", "0.4",
                "--rate", "4", "--checkpoint-every", "2", "--eval-checkpoints", "2",
                "--max-pairs-per-bin", "2", "--out", str(tmp_path), *sets, "--no-register",
-               "--eval-set", "matching.num_samples=300", "--eval-set", "model.num_threads=1"])
+               "--eval-set", "matching.num_samples=300", "--eval-set", "model.num_threads=1",
+               "--reference", "chained"])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "10.00 Hz" in printed and "schedule.gap_min_s=0.1" in printed  # derived, printed
     assert "test bag without poses" in printed and "[0,2) s" in printed
+    assert "references through the consecutive scans:" in printed
     data = json.loads((tmp_path / "latest" / "experiment.json").read_text())
-    assert "pose-free" in data["metric"] and "schedule.gap_min_s=0.1" in data["derived_settings"]
+    assert "consecutive scans, pose-free" in data["metric"] and "schedule.gap_min_s=0.1" in data["derived_settings"]
     before = data["scores"]["before"]
     assert before["pairs"] >= 1 and set(before["bins"]) <= {"[0,2) s", "[2,4) s"}
     assert data["history"] and data["history"][0]["step"] >= 0
