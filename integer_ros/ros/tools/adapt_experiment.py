@@ -273,7 +273,7 @@ def score_posefree(checkpoints: dict[str, Path], ref, overrides: list[str],
     out = {}
     for name, path in checkpoints.items():
         out[name] = score_reference(_registrator(path, overrides), ref)
-        log(f"scored {name}: mRR {out[name]['mrr']:.1f} against the FPFH reference "
+        log(f"scored {name}: mRR {out[name]['mrr']:.1f} against the references "
             f"({out[name]['pairs']} pairs)")
     return out
 
