@@ -36,20 +36,17 @@ def main() -> int:
     from integer_ros.geometry import transform_errors
     from integer_ros.model.checkpoint import checkpoint_voxel_size, resolve_checkpoint
     from integer_ros.registration.auto import is_weak
-    from integer_ros.ros.tools.adapt_experiment import (
-        _registrator,
-        chained_reference,
-        posefree_reference,
-    )
+    from integer_ros.ros.tools.adapt_experiment import _registrator, posefree_references
+    from integer_ros.train.adapt.posefree import RR_ROT_DEG, RR_TRANS_M
     from integer_ros.train.adapt.settings import bag_settings
 
     bag = Path(args.bag)
     keys = ("data", "sc2pcr", "matching", "registration", "fpfh")
     overrides = [o for o in bag_settings(bag).overrides() if o.split(".")[0] in keys]
     overrides.append("model.num_threads=2")
-    ref = posefree_reference(bag, args.per_bin, overrides, "time")
-    if args.reference == "chained":
-        ref = chained_reference(bag, ref, overrides).reference
+    ref, chained = posefree_references(bag, args.per_bin, overrides, "time",
+                                       args.reference == "chained")
+    ref = ref if chained is None else chained.reference
     overrides += args.set + voxel_override(checkpoint_voxel_size(args.weights))
     auto = _registrator(resolve_checkpoint(args.weights), overrides + [
         "registration.method=auto"])
@@ -71,7 +68,7 @@ def main() -> int:
 
         def ok(res):
             rre, rte = transform_errors(np.asarray(res.T_target_source), T_ref)
-            return bool(rre < 5.0 and rte < 2.0)
+            return bool(rre < RR_ROT_DEG and rte < RR_TRANS_M)
 
         row = dict(learned=learned, fpfh=fpfh, bin=b, ok=ok(learned), inliers=learned.num_inliers,
                    weak=is_weak(learned, r), kp=learned.overlap, pts=learned.choice_overlap,

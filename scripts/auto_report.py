@@ -17,8 +17,8 @@ described once on arrival and registered to the one before (its description kept
 description and registration.  Bags without poses (``/gt/pose``) give the times only.
 """
 
+import argparse
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -32,20 +32,6 @@ from integer_ros.registration.registrator import Registrator
 
 SWEEP = [(0.4, 100), (0.5, 100), (0.55, 100), (0.5, 30), (0.3, 5), (0.4, 5), (0.5, 5),
          (0.55, 5), (0.6, 5), (0.65, 5)]  # (auto_min_overlap, auto_min_inliers); the node's: 0.5, 5
-
-
-def _split_sets(argv):
-    """The positional arguments and the ``--set KEY=VALUE`` overrides."""
-    args, sets = [], []
-    it = iter(argv)
-    for a in it:
-        if a == "--set":
-            sets.append(next(it))
-        elif a.startswith("--set="):
-            sets.append(a[len("--set="):])
-        else:
-            args.append(a)
-    return args, sets
 
 
 def stream(bag: Path, sets: list[str]) -> None:
@@ -96,18 +82,21 @@ def stream(bag: Path, sets: list[str]) -> None:
           f"FPFH ran on {100 * np.mean(ran):.0f} % of pairs")
 
 
-def main(argv):
-    argv, sets = _split_sets(argv)
-    if "--stream" in argv:
-        argv.remove("--stream")
-        return stream(Path(argv[1]), sets)
-    bag = Path(argv[1])
-    edges = parse_edges(argv[2] if len(argv) > 2 else "5,10,20,30,40,50")
-    per_bin = int(argv[3]) if len(argv) > 3 else 6
-    stride = int(argv[4]) if len(argv) > 4 else 3
-    clouds, T, _ = load_sequence(bag, "/points", "/gt/pose")
-    pairs = make_pairs(T, edges, stride, per_bin)
-    cfg = load_config(RegisterNodeConfig, None, ["registration.method=auto", *sets])
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("bag", type=Path)
+    p.add_argument("bins", nargs="?", default="5,10,20,30,40,50")
+    p.add_argument("per_bin", nargs="?", type=int, default=6, metavar="MAX_PAIRS_PER_BIN")
+    p.add_argument("stride", nargs="?", type=int, default=3, metavar="PAIR_STRIDE")
+    p.add_argument("--stream", action="store_true", help="consecutive pairs, as the node")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    args = p.parse_args()
+    if args.stream:
+        return stream(args.bag, args.set)
+    edges = parse_edges(args.bins)
+    clouds, T, _ = load_sequence(args.bag, "/points", "/gt/pose")
+    pairs = make_pairs(T, edges, args.stride, args.per_bin)
+    cfg = load_config(RegisterNodeConfig, None, ["registration.method=auto", *args.set])
     auto = Registrator(cfg)
     learned = Registrator(dataclasses.replace(
         cfg, registration=dataclasses.replace(cfg.registration, method="learned")))
@@ -164,6 +153,4 @@ def report(rows, edges, cfg):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        sys.exit(__doc__)
-    main(sys.argv)
+    main()

@@ -31,12 +31,10 @@ def main() -> int:
     args = p.parse_args()
 
     from integer_ros.bench.common import voxel_override
-    from integer_ros.geometry import transform_errors
     from integer_ros.model.checkpoint import checkpoint_voxel_size, resolve_checkpoint
     from integer_ros.ros.tools.adapt_experiment import (
         _registrator,
-        chained_reference,
-        posefree_reference,
+        posefree_references,
         score_posefree,
     )
     from integer_ros.train.adapt.posefree import score_reference
@@ -48,17 +46,10 @@ def main() -> int:
     registration = ("data", "sc2pcr", "matching", "registration", "fpfh")
     overrides = [o for o in settings.overrides() if o.split(".")[0] in registration]
     overrides.append(f"model.num_threads={args.threads}")
-    ref = posefree_reference(bag, args.per_bin, overrides, "time")
-    if args.reference == "chained":
-        chained = chained_reference(bag, ref, overrides)
-        agree = sum(chained.direct_agrees)
-        moved = [transform_errors(T0, T) for T0, T in zip(chained.composed,
-                                                         chained.reference.T_ref)]
-        print(f"chained references: {len(chained.reference.pairs)} pairs "
-              f"({chained.broken} with a broken link); ICP moved the composed poses by at "
-              f"most {max((m[1] for m in moved), default=0):.2f} m and "
-              f"{max((m[0] for m in moved), default=0):.2f} deg; the direct reference "
-              f"agrees on {agree} (2 m / 5 deg)")
+    ref, chained = posefree_references(bag, args.per_bin, overrides, "time",
+                                       args.reference == "chained")
+    if chained is not None:
+        print(chained.summary())
         ref = chained.reference
     overrides += args.set  # the references stay FPFH + SC2-PCR + ICP of the bag's settings
     scores = {}

@@ -152,9 +152,9 @@ _SELECT_BUCKETS = 64
 
 @_jit
 def _kth_smallest(values, count, k, limit, hist, scratch):
-    """The ``k``-th smallest (0-based) of ``values[:count]``, all in ``[0, limit)``;
-    ``hist`` (``_SELECT_BUCKETS``) and ``scratch`` are work space (scratch grown when a
-    bucket needs more)."""
+    """The ``k``-th smallest (0-based) of ``values[:count]``, all in ``[0, limit)``, and
+    the work space ``scratch`` (grown when a bucket needs more; ``hist``: _SELECT_BUCKETS
+    counts)."""
     nb = hist.shape[0]
     scale = nb / limit
     hist[:] = 0
@@ -174,7 +174,7 @@ def _kth_smallest(values, count, k, limit, hist, scratch):
             m += 1
     chosen = scratch[:m]
     chosen.sort()
-    return chosen[k - below]
+    return chosen[k - below], scratch
 
 
 @_pjit
@@ -198,7 +198,7 @@ def _knn_rows(queries, g_pts, g_order, g_keys, lo, cell, dims, r2, max_nn, out_i
                     out_d[q, t] = buf_d[t]
                 out_n[q] = count
                 continue
-            cut = _kth_smallest(buf_d, count, max_nn - 1, r2, hist, scratch)  # the max_nn-th
+            cut, scratch = _kth_smallest(buf_d, count, max_nn - 1, r2, hist, scratch)
             k = 0
             for t in range(count):  # nearer than the cut, then ties at it (grid order)
                 if buf_d[t] < cut:

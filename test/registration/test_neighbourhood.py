@@ -47,7 +47,7 @@ def test_kth_smallest_is_the_partitions(spread):
     buf = np.concatenate([values, rng.uniform(0, limit, 50)])  # past count: not read
     hist = np.empty(nb._SELECT_BUCKETS, np.int64)
     for k in (0, 1, 99, 150, 299):
-        got = nb._kth_smallest(buf, 300, k, limit, hist, np.empty(4, np.float64))
+        got, _ = nb._kth_smallest(buf, 300, k, limit, hist, np.empty(4, np.float64))
         assert got == np.partition(values, k)[k]
 
 

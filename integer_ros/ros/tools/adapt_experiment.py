@@ -233,36 +233,42 @@ def _registrator(path: Path, overrides: list[str], method: str = "learned"):
         f"registration.method={method}", *overrides]))
 
 
-def posefree_reference(bag: Path, per_bin: int, overrides: list[str], bin_by: str):
-    """FPFH + SC2-PCR + ICP references for the test bag's pairs (no poses needed)."""
+def posefree_references(bag: Path, per_bin: int, overrides: list[str], bin_by: str,
+                        chained: bool = False):
+    """FPFH + SC2-PCR + ICP references for the test bag's pairs (no poses needed); with
+    ``chained`` the same pairs' references through the consecutive scans between them
+    (posefree.chain_reference: FPFH + SC2-PCR + ICP links, ICP of the pair), from the same
+    scans and descriptions.
+
+    Returns:
+        the direct PosefreeReference and the ChainedReference (None without ``chained``).
+    """
     import numpy as np
 
     from integer_ros.io.bag import iter_scans
-    from integer_ros.train.adapt.posefree import DISTANCE_EDGES_M, TIME_EDGES_S, build_reference
+    from integer_ros.registration.icp import refine_point_to_plane
+    from integer_ros.train.adapt.posefree import (
+        DISTANCE_EDGES_M,
+        TIME_EDGES_S,
+        build_reference,
+        chain_reference,
+    )
 
     clouds = [(c.stamp_ns, c.points) for c in iter_scans(bag, topic="/points")]
     fpfh = _registrator(Path(), [*overrides, "registration.icp_refine=true"], "fpfh")
     edges = TIME_EDGES_S if bin_by == "time" else DISTANCE_EDGES_M
-    return build_reference(lambda k: clouds[k][1], np.array([s for s, _ in clouds]), fpfh,
-                           per_bin, edges, bin_by)
-
-
-def chained_reference(bag: Path, direct, overrides: list[str]):
-    """:func:`posefree_reference`'s pairs with references through the consecutive scans
-    between them (posefree.chain_reference): FPFH + SC2-PCR + ICP links, ICP of the pair."""
-    from integer_ros.io.bag import iter_scans
-    from integer_ros.registration.icp import refine_point_to_plane
-    from integer_ros.train.adapt.posefree import chain_reference
-
-    clouds = [c.points for c in iter_scans(bag, topic="/points")]
-    fpfh = _registrator(Path(), [*overrides, "registration.icp_refine=true"], "fpfh")
+    described: dict[int, object] = {}
+    direct = build_reference(lambda k: clouds[k][1], np.array([s for s, _ in clouds]), fpfh,
+                             per_bin, edges, bin_by, described)
+    if not chained:
+        return direct, None
     r = fpfh.cfg
 
     def refine(source, target, T_init):
         return refine_point_to_plane(source, target, T_init, r.registration.icp_threshold,
                                      r.data.voxel_size)
 
-    return chain_reference(direct, lambda k: clouds[k], fpfh, refine)
+    return direct, chain_reference(direct, lambda k: clouds[k][1], fpfh, refine, described)
 
 
 def score_posefree(checkpoints: dict[str, Path], ref, overrides: list[str],
@@ -352,16 +358,15 @@ def run_adapt_experiment(opts: ExperimentOptions, log: Callable[[str], None] | N
     ref = None
     if not with_gt:  # before the nodes: the reference needs no weights
         # the reference's own matching: a scoring override (e.g. fewer samples) is not its
-        ref_set = [o for o in eval_set if o.startswith(("data.", "sc2pcr."))]
-        ref = posefree_reference(opts.test_bag, opts.max_pairs_per_bin, ref_set, opts.bin_by)
+        ref, chained = posefree_references(
+            opts.test_bag, opts.max_pairs_per_bin,
+            [o for o in eval_set if o.startswith(("data.", "sc2pcr."))], opts.bin_by,
+            opts.reference == "chained")
         log(f"test bag without poses: {len(ref.pairs)} pairs with an FPFH + SC2-PCR + ICP "
             f"reference ({ref.dropped} dropped: not converged), bins {', '.join(ref.labels())}")
-        if opts.reference == "chained":
-            chained = chained_reference(opts.test_bag, ref, ref_set)
+        if chained is not None:
+            log(chained.summary())
             ref = chained.reference
-            log(f"references through the consecutive scans: {len(ref.pairs)} pairs "
-                f"({chained.broken} with a broken link); the direct reference agrees on "
-                f"{sum(chained.direct_agrees)}")
     if opts.score_only is not None:
         out = opts.score_only
         run = recorded_run(out)

@@ -61,7 +61,8 @@ def _candidates(stamps_ns: np.ndarray, edges, per_bin: int) -> list[tuple[int, i
 
 
 def build_reference(clouds_of, stamps_ns: np.ndarray, registrator, per_bin: int = 6,
-                    edges=TIME_EDGES_S, bin_by: str = "time") -> PosefreeReference:
+                    edges=TIME_EDGES_S, bin_by: str = "time",
+                    described: dict | None = None) -> PosefreeReference:
     """FPFH references for pairs of every bin.
 
     Args:
@@ -70,13 +71,16 @@ def build_reference(clouds_of, stamps_ns: np.ndarray, registrator, per_bin: int 
         registrator: an FPFH :class:`~integer_ros.registration.registrator.Registrator`
             (with ICP refinement, as the probe's).
         per_bin: pairs tried per bin.
+        described: the registrator's descriptions by scan index, filled as they are made
+            (:func:`chain_reference` of the same pairs reuses them).
     """
     ref = PosefreeReference({}, np.asarray(stamps_ns), edges=tuple(edges), bin_by=bin_by)
-    desc: dict[int, object] = {}
+    desc = {} if described is None else described
 
     def describe(k):
-        if k not in desc:
+        if k not in ref.clouds:
             ref.clouds[k] = clouds_of(k)
+        if k not in desc:
             desc[k] = registrator.describe(ref.clouds[k])
         return desc[k]
 
@@ -107,6 +111,16 @@ class ChainedReference:
     direct_agrees: list[bool] = field(default_factory=list)  # the direct reference agreed
     broken: int = 0  # pairs dropped: a link of their chain did not converge
 
+    def summary(self) -> str:
+        """One line: pairs, broken chains, how far ICP moved the composed poses and how
+        many direct references agree."""
+        moved = [transform_errors(T0, T) for T0, T in zip(self.composed, self.reference.T_ref)]
+        return (f"references through the consecutive scans: {len(self.reference.pairs)} pairs "
+                f"({self.broken} with a broken link); ICP moved the composed poses by at most "
+                f"{max((m[1] for m in moved), default=0.0):.2f} m and "
+                f"{max((m[0] for m in moved), default=0.0):.2f} deg; the direct reference "
+                f"agrees on {sum(self.direct_agrees)} ({RR_TRANS_M:g} m / {RR_ROT_DEG:g} deg)")
+
 
 def compose_links(links: dict[int, np.ndarray], i: int, j: int) -> np.ndarray:
     """``T_j_i`` from ``links[k] = T_(k+1)_k`` (scan k registered to scan k + 1), i < j."""
@@ -116,7 +130,8 @@ def compose_links(links: dict[int, np.ndarray], i: int, j: int) -> np.ndarray:
     return T
 
 
-def chain_reference(direct: PosefreeReference, clouds_of, registrator, refine) -> ChainedReference:
+def chain_reference(direct: PosefreeReference, clouds_of, registrator, refine,
+                    described: dict | None = None) -> ChainedReference:
     """References for ``direct``'s pairs through the consecutive scans between them.
 
     Args:
@@ -126,11 +141,13 @@ def chain_reference(direct: PosefreeReference, clouds_of, registrator, refine) -
         registrator: the FPFH + SC2-PCR + ICP registrator of the direct references.
         refine: ``(source_points, target_points, T_init) -> T``: ICP of a pair (the
             registrator's prepared points) from the composed pose.
+        described: descriptions by scan index already made (:func:`build_reference`'s),
+            filled with the ones made here.
     """
     ref = PosefreeReference({}, direct.stamps_ns, edges=direct.edges, bin_by=direct.bin_by,
                             dropped=direct.dropped)
     out = ChainedReference(ref)
-    desc: dict[int, object] = {}
+    desc = {} if described is None else described
     links: dict[int, np.ndarray | None] = {}
 
     def describe(k):
