@@ -61,6 +61,7 @@
       auto_min_overlap: 0.5    # or below this above-ground overlap (or a degenerate scene)
       auto_switch_margin: 0.02 # FPFH's pose needs this much more overlap to replace it
       auto_score_voxel: 0.15   # the choice scores the scans' points at this voxel, within it (m)
+      auto_confirm_keypoints: true  # and FPFH's pose must overlap more keypoints too
     node:
       mode: sequential
       keyframe_distance: 0.0

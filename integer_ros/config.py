@@ -163,8 +163,10 @@ class RegistrationConfig:
     # scored by overlap on a retried pair; one replaces its attempt's pose with
     # yaw_switch_margin more overlap. A translation slide along a street keeps many
     # inliers but little above-ground overlap. 0: off. Needs the overlap check, which runs
-    # when yaw_priors_deg is set or this is > 0.
-    pose_alternatives: int = 0
+    # when yaw_priors_deg is set or this is > 0. 3, chosen on validation sim06 + sim07
+    # (354 pairs, one description per scan): learned mRR 72.0 -> 77.2, auto 79.9 -> 84.2
+    # (docs/RESULTS.md, "Runner-up poses")
+    pose_alternatives: int = 3
     # method "auto" (registration/auto.py): a learned result is weak, and FPFH + SC2-PCR
     # runs too, when its scene does not constrain the pose (min_constraint_ratio), it has
     # fewer inliers than auto_min_inliers or it overlaps less above-ground structure than
@@ -183,6 +185,10 @@ class RegistrationConfig:
     # too loose for clutter, where a pose turned tens of degrees still lands most keypoints
     # near some surface. 0: the keypoint overlap.
     auto_score_voxel: float = 0.15
+    # and FPFH's pose must overlap more by the keypoints too (at all): far car pairs, whose
+    # right learned poses overlap the points little, keep them where a wrong FPFH pose lands
+    # more points but fewer keypoints (docs/RESULTS.md, "The choice in clutter")
+    auto_confirm_keypoints: bool = True
 
 
 @dataclass
@@ -532,9 +538,11 @@ class RegisterNodeConfig(RegistratorConfig):
     # pairs: on 22 of 24 at 30 inliers, 8 at 5;
     # docs/RESULTS.md, "auto").  Weak below 0.5 overlap, not the CLI's 0.55: coarse50's
     # wrong poses on the real wide-FOV scans overlap at most 0.49, and 0.55 runs FPFH on
-    # more pairs
+    # more pairs.  No runner-up poses: at the node's settings they gain no validation set
+    # (coarse50, 1200 samples: the small robot one pair, the HDL-64E drive one pair lost)
     registration: RegistrationConfig = field(
-        default_factory=lambda: RegistrationConfig(auto_min_inliers=5, auto_min_overlap=0.5))
+        default_factory=lambda: RegistrationConfig(auto_min_inliers=5, auto_min_overlap=0.5,
+                                                   pose_alternatives=0))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 
 

@@ -100,18 +100,18 @@ SWEEP = (0.4, 0.5, 0.55, 0.6, 0.65)
 
 def sweep(rows, r) -> None:
     """Agreement of ``auto`` for other weakness thresholds and either choice."""
-    from integer_ros.registration.auto import is_weak, keeps_fpfh
+    from integer_ros.registration.auto import CHOICES, is_weak, keeps_fpfh
 
     n_bins = max(x["bin"] for x in rows) + 1
     for thr in SWEEP:
         cfg = dataclasses.replace(r, auto_min_overlap=thr)
         ran = sum(is_weak(x["learned"], cfg) for x in rows)
-        for choice in ("points", "keypoints"):
-            ok = [x["f_ok"] if keeps_fpfh(x["learned"], x["fpfh"], cfg, choice == "keypoints")
+        for choice in CHOICES:
+            ok = [x["f_ok"] if keeps_fpfh(x["learned"], x["fpfh"], cfg, choice)
                   else x["ok"] for x in rows]
             rr = [100.0 * np.mean([o for x, o in zip(rows, ok) if x["bin"] == b])
                   for b in range(n_bins)]
-            print(f"auto_min_overlap {thr:.2f}, choice by {choice:9s}: RR "
+            print(f"auto_min_overlap {thr:.2f}, choice by {choice:16s}: RR "
                   + " / ".join(f"{v:.1f}" for v in rr)
                   + f" | mRR {np.mean(rr):.1f} | FPFH on {ran} of {len(rows)}")
 

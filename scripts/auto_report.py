@@ -27,7 +27,7 @@ import numpy as np
 from integer_ros.config import RegisterNodeConfig, load_config
 from integer_ros.evaluation.metrics import make_pairs, parse_edges, score_pair
 from integer_ros.evaluation.replay import load_sequence
-from integer_ros.registration.auto import is_weak, keeps_fpfh
+from integer_ros.registration.auto import CHOICES, is_weak, keeps_fpfh
 from integer_ros.registration.registrator import Registrator
 
 SWEEP = [(0.4, 100), (0.5, 100), (0.55, 100), (0.5, 30), (0.3, 5), (0.4, 5), (0.5, 5),
@@ -143,12 +143,12 @@ def report(rows, edges, cfg):
         r = dataclasses.replace(cfg.registration, auto_min_overlap=thr_o,
                                 auto_min_inliers=thr_i)
         runs = sum(is_weak(r_l, r) for _b, r_l, *_ in rows)
-        for choice in ("points", "keypoints"):  # auto_score_voxel as set, and 0
-            ok = [o[2] if keeps_fpfh(r_l, r_f, r, choice == "keypoints") else o[0]
+        for choice in CHOICES:
+            ok = [o[2] if keeps_fpfh(r_l, r_f, r, choice) else o[0]
                   for _b, r_l, r_f, o, *_ in rows]
             rr = _rr(bins, ok, n)
             print(f"auto_min_overlap {thr_o:.2f} auto_min_inliers {thr_i:3d}, choice by "
-                  f"{choice:9s}: RR " + " ".join(f"{x:5.1f}" for x in rr)
+                  f"{choice:16s}: RR " + " ".join(f"{x:5.1f}" for x in rr)
                   + f" | mRR {np.mean(rr):5.1f} | FPFH on {100 * runs / len(rows):.0f} %")
 
 

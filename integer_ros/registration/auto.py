@@ -10,7 +10,8 @@ both poses are then scored by the same above-ground overlap of the scans' points
 ``auto_score_voxel`` (a finer score than the keypoints': in clutter a pose turned tens of
 degrees still lands most keypoints near some surface), and the FPFH pose replaces the
 learned one only with ``auto_switch_margin`` more overlap (or an equal overlap when only
-FPFH converged).  So a confident learned pair costs one
+FPFH converged) and, with ``auto_confirm_keypoints``, a larger keypoint overlap too (far
+car pairs: a wrong FPFH pose can land more of the points, not more of the keypoints).  So a confident learned pair costs one
 overlap score more than ``learned``, and a weak one the FPFH description and matching.
 
 Pure numpy; the Registrator supplies the results and the score.
@@ -27,18 +28,38 @@ def is_weak(result, cfg: RegistrationConfig) -> bool:
             or not result.overlap >= cfg.auto_min_overlap)  # NaN overlap: weak
 
 
-def fpfh_wins(learned, fpfh, margin: float, by_keypoints: bool = False) -> bool:
+def fpfh_wins(learned, fpfh, margin: float, by_keypoints: bool = False,
+              confirm_keypoints: bool = False) -> bool:
     """Whether the FPFH result replaces the learned one (both ``choice_overlap`` set;
-    ``by_keypoints``: compared by their ``overlap``, as ``auto_score_voxel: 0`` does)."""
+    ``by_keypoints``: compared by their ``overlap``, as ``auto_score_voxel: 0`` does;
+    ``confirm_keypoints``: FPFH's keypoint ``overlap`` must be larger too)."""
     lo, fo = ((learned.overlap, fpfh.overlap) if by_keypoints
               else (learned.choice_overlap, fpfh.choice_overlap))
+    if confirm_keypoints and not fpfh.overlap > learned.overlap:
+        return False
     if fo > lo + margin:
         return True
     return abs(fo - lo) <= margin and fpfh.converged and not learned.converged
 
 
-def keeps_fpfh(learned, fpfh, cfg: RegistrationConfig, by_keypoints: bool = False) -> bool:
+CHOICES = ("points", "points+keypoints", "keypoints")  # how a weak pair's poses are compared
+
+
+def choice_of(cfg: RegistrationConfig) -> str:
+    """The choice ``cfg`` makes: by the points at ``auto_score_voxel`` (confirmed by the
+    keypoints with ``auto_confirm_keypoints``), or by the keypoints where that is 0."""
+    if cfg.auto_score_voxel <= 0:
+        return "keypoints"
+    return "points+keypoints" if cfg.auto_confirm_keypoints else "points"
+
+
+def keeps_fpfh(learned, fpfh, cfg: RegistrationConfig, choice: str | None = None) -> bool:
     """auto's decision from both results: FPFH's pose where the learned one is weak and
-    FPFH's wins (to replay other thresholds on results already made)."""
+    FPFH's wins by ``choice`` (one of CHOICES; None: ``cfg``'s), to replay other
+    thresholds and choices on results already made."""
+    choice = choice_of(cfg) if choice is None else choice
+    if choice not in CHOICES:
+        raise ValueError(f"choice '{choice}': use one of {', '.join(CHOICES)}")
     return is_weak(learned, cfg) and fpfh_wins(learned, fpfh, cfg.auto_switch_margin,
-                                               by_keypoints)
+                                               choice == "keypoints",
+                                               choice == "points+keypoints")

@@ -358,7 +358,8 @@ class Registrator:
         for res in (learned, fpfh):
             res.choice_overlap = choose(res.T_target_source)
         spent = learned.timings_ms["total"] + _ms(t0)
-        if fpfh_wins(learned, fpfh, r.auto_switch_margin):
+        if fpfh_wins(learned, fpfh, r.auto_switch_margin,
+                     confirm_keypoints=r.auto_confirm_keypoints):
             best, other = fpfh, learned
         else:
             best, other = learned, fpfh

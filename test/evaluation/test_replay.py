@@ -18,4 +18,8 @@ def test_compare_parses_yaw_rows_and_rejects_yaw_on_fpfh():
     assert yaw_cfg.registration.pose_alternatives == 3
     assert yaw_cfg.model.checkpoint == "w.pt"
     assert method_config(cfg, "learned", None, False).registration.yaw_priors_deg == ()
-    assert method_config(cfg, "learned", None, False).registration.pose_alternatives == 0
+    # the command line's runner-up poses stay as configured; off, the yaw row turns them on
+    assert method_config(cfg, "learned", None, False).registration.pose_alternatives == 3
+    off = load_config(RegistratorConfig, overrides=["registration.pose_alternatives=0"])
+    assert method_config(off, "learned", None, False).registration.pose_alternatives == 0
+    assert method_config(off, "learned", None, True).registration.pose_alternatives == 3

@@ -10,7 +10,7 @@ from test_registrator import sim_pair  # noqa: F401  (module fixture)
 from integer_ros.config import RegistrationConfig, RegistratorConfig, load_config
 from integer_ros.errors import ConfigError
 from integer_ros.geometry import transform_errors
-from integer_ros.registration.auto import fpfh_wins, is_weak, keeps_fpfh
+from integer_ros.registration.auto import choice_of, fpfh_wins, is_weak, keeps_fpfh
 from integer_ros.registration.registrator import RegistrationResult, Registrator
 
 
@@ -103,11 +103,32 @@ def test_weakness_and_choice_follow_the_pose_free_score():
                          0.02)
 
 
+def test_confirming_keypoints_keep_a_learned_pose_that_lands_more_keypoints():
+    # a far car pair: the wrong FPFH pose lands more of the points, fewer of the keypoints
+    learned, fpfh = _result(overlap=0.30, choice=0.04), _result(overlap=0.25, choice=0.08)
+    assert fpfh_wins(learned, fpfh, 0.02)
+    assert not fpfh_wins(learned, fpfh, 0.02, confirm_keypoints=True)
+    # where both scores agree FPFH's pose still wins, and a keypoint tie keeps learned
+    assert fpfh_wins(_result(overlap=0.20, choice=0.04), fpfh, 0.02, confirm_keypoints=True)
+    assert not fpfh_wins(_result(overlap=0.25, choice=0.04), fpfh, 0.02,
+                         confirm_keypoints=True)
+    r = RegistrationConfig(method="auto", auto_min_overlap=0.5)
+    assert keeps_fpfh(learned, fpfh, dataclasses.replace(r, auto_confirm_keypoints=False))
+    confirmed = dataclasses.replace(r, auto_confirm_keypoints=True)
+    assert choice_of(confirmed) == "points+keypoints"
+    assert not keeps_fpfh(learned, fpfh, confirmed)
+    assert keeps_fpfh(learned, fpfh, confirmed, choice="points")  # replayed otherwise
+    with pytest.raises(ValueError, match="choice"):
+        keeps_fpfh(learned, fpfh, r, choice="inliers")
+
+
 def test_keeps_fpfh_replays_the_decision_for_other_thresholds_and_choices():
     learned, fpfh = _result(overlap=0.45, choice=0.2), _result(overlap=0.44, choice=0.4)
-    r = RegistrationConfig(method="auto", auto_min_inliers=100, auto_min_overlap=0.5)
+    r = RegistrationConfig(method="auto", auto_min_inliers=100, auto_min_overlap=0.5,
+                           auto_confirm_keypoints=False)
     assert keeps_fpfh(learned, fpfh, r)  # weak, and FPFH's points overlap more
-    assert not keeps_fpfh(learned, fpfh, r, by_keypoints=True)  # keypoints: a tie
+    assert not keeps_fpfh(learned, fpfh, r, choice="keypoints")  # keypoints: a tie
+    assert choice_of(dataclasses.replace(r, auto_score_voxel=0)) == "keypoints"
     assert not keeps_fpfh(learned, fpfh, dataclasses.replace(r, auto_min_overlap=0.4))
 
 

@@ -61,8 +61,10 @@ def registrator_config(cfg, icp: bool) -> RegistratorConfig:
     """The adapt config's preprocessing, matching and SC2-PCR for a probe registrator
     (method fpfh: nothing is loaded at construction; the candidate's is set after)."""
     p = cfg.probe
+    # the candidate's own poses are judged: no runner-up poses
     reg = RegistrationConfig(method="fpfh", min_inliers=p.min_reference_inliers,
-                             icp_refine=icp, icp_threshold=2.0 * cfg.data.voxel_size)
+                             icp_refine=icp, icp_threshold=2.0 * cfg.data.voxel_size,
+                             pose_alternatives=0)
     matching = dataclasses.replace(cfg.matching, num_samples=p.num_samples)
     return RegistratorConfig(data=cfg.data, model=copy.deepcopy(cfg.model),
                              matching=matching, sc2pcr=cfg.sc2pcr, fpfh=p.fpfh,
