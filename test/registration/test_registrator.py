@@ -119,10 +119,12 @@ def test_yaw_priors_register_a_pair_the_student_fails_turned_by_120_deg(sim_pair
     T_turned = np.eye(4)
     T_turned[:3, :3] = R
     T_gt_turned = T_gt @ invert(T_turned)  # T_target_turnedsource
-    plain = Registrator(small_cfg("registration.method=learned")).register(src_turned, tgt)
+    alone = "registration.pose_alternatives=0"  # the yaw priors alone, no runner-up poses
+    plain = Registrator(small_cfg("registration.method=learned", alone)).register(src_turned,
+                                                                                 tgt)
     rre0, _ = transform_errors(plain.T_target_source, T_gt_turned)
     assert rre0 > 10.0 and plain.yaw_prior_deg == 0.0, rre0
-    reg = Registrator(small_cfg("registration.method=learned",
+    reg = Registrator(small_cfg("registration.method=learned", alone,
                                 "registration.yaw_priors_deg=[120, 240, 360]"))
     result = reg.register(src_turned, tgt)
     rre, rte = transform_errors(result.T_target_source, T_gt_turned)
