@@ -174,9 +174,10 @@ class RegistrationConfig:
     # structure (yaw_priors.py), so the overlap judges: right HDL-64 poses overlap
     # 0.35-0.88 on val sim 07, wrong ones at most 0.28; on the real wide-FOV scans of the
     # shared data, against references through their consecutive scans, the shipped
-    # weights' wrong poses overlap at most 0.54, right ones from 0.52: below 0.55 every
-    # wrong one is weak and auto is at or above FPFH + SC2-PCR at every time gap
-    # (docs/RESULTS.md, "The choice in clutter"). 100 inliers of the CLI's 5000 samples.
+    # weights' right poses overlap from 0.52, the wrong ones below 0.55 but one (0.60, 66
+    # inliers): with the bar of 100 inliers (of the CLI's 5000 samples) every wrong one is
+    # weak and auto is at or above FPFH + SC2-PCR at every time gap (docs/RESULTS.md,
+    # "The choice in clutter").
     auto_min_inliers: int = 100
     auto_min_overlap: float = 0.55
     auto_switch_margin: float = 0.02  # FPFH's pose needs this much more overlap to win
