@@ -163,10 +163,10 @@ class RegistrationConfig:
     # scored by overlap on a retried pair; one replaces its attempt's pose with
     # yaw_switch_margin more overlap. A translation slide along a street keeps many
     # inliers but little above-ground overlap. 0: off. Needs the overlap check, which runs
-    # when yaw_priors_deg is set or this is > 0. 3, chosen on validation sim06 + sim07
-    # (354 pairs, one description per scan): learned mRR 72.0 -> 77.2, auto 79.9 -> 84.2
-    # (docs/RESULTS.md, "Runner-up poses")
-    pose_alternatives: int = 3
+    # when yaw_priors_deg is set or this is > 0. 10, chosen on validation sim06 + sim07
+    # (354 pairs, one description per scan) among 0 / 3 / 6 / 10: learned mRR 72.0 /
+    # 77.2 / 80.1 / 82.2, auto 79.9 / 84.2 / 86.8 / 88.7 (docs/RESULTS.md, "Runner-up poses")
+    pose_alternatives: int = 10
     # method "auto" (registration/auto.py): a learned result is weak, and FPFH + SC2-PCR
     # runs too, when its scene does not constrain the pose (min_constraint_ratio), it has
     # fewer inliers than auto_min_inliers or it overlaps less above-ground structure than
@@ -174,8 +174,8 @@ class RegistrationConfig:
     # structure (yaw_priors.py), so the overlap judges: right HDL-64 poses overlap
     # 0.35-0.88 on val sim 07, wrong ones at most 0.28; on the real wide-FOV scans of the
     # shared data, against references through their consecutive scans, the shipped
-    # weights' right poses overlap from 0.52, the wrong ones below 0.55 but one (0.60, 66
-    # inliers): with the bar of 100 inliers (of the CLI's 5000 samples) every wrong one is
+    # weights' wrong poses (with their runner-up poses) overlap below 0.55 but one (0.67,
+    # 38 inliers of the CLI's 5000 samples, below the bar of 100): so every wrong one is
     # weak and auto is at or above FPFH + SC2-PCR at every time gap (docs/RESULTS.md,
     # "The choice in clutter").
     auto_min_inliers: int = 100
