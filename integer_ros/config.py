@@ -539,8 +539,9 @@ class RegisterNodeConfig(RegistratorConfig):
     # pairs: on 22 of 24 at 30 inliers, 8 at 5;
     # docs/RESULTS.md, "auto").  Weak below 0.5 overlap, not the CLI's 0.55: coarse50's
     # wrong poses on the real wide-FOV scans overlap at most 0.49, and 0.55 runs FPFH on
-    # more pairs.  No runner-up poses: at the node's settings they gain no validation set
-    # (coarse50, 1200 samples: the small robot one pair, the HDL-64E drive one pair lost)
+    # more pairs.  No runner-up poses: at the node's settings (coarse50, 1200 samples)
+    # three of them gain the small robot's learned path one pair and lose one of the
+    # HDL-64E drive (learned and auto); the other validation sets read the same
     registration: RegistrationConfig = field(
         default_factory=lambda: RegistrationConfig(auto_min_inliers=5, auto_min_overlap=0.5,
                                                    pose_alternatives=0))

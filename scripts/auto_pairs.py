@@ -8,8 +8,9 @@ overlap of the scans' points at ``registration.auto_score_voxel``), the FPFH res
 overlaps, whether each agrees with the reference (2 m / 5 deg) and which pose ``auto``
 keeps. The last lines give the overlaps of the right and the wrong learned poses, and
 the agreement (RR per time bin, mRR) that ``auto`` would reach with other
-``auto_min_overlap`` values and with the choice by keypoints (``auto_score_voxel: 0``),
-from the same results (the choice is a pure function of them; registration/auto.py).
+``auto_min_overlap`` values and each choice of auto.CHOICES (the points, the points
+confirmed by the keypoints, the keypoints alone), from the same results (the choice is a
+pure function of them; registration/auto.py).
 ``--reference chained``: the references through the consecutive scans between the two
 (posefree_compare.py's option).
 """
@@ -99,7 +100,7 @@ SWEEP = (0.4, 0.5, 0.55, 0.6, 0.65)
 
 
 def sweep(rows, r) -> None:
-    """Agreement of ``auto`` for other weakness thresholds and either choice."""
+    """Agreement of ``auto`` for other weakness thresholds and each choice."""
     from integer_ros.registration.auto import CHOICES, is_weak, keeps_fpfh
 
     n_bins = max(x["bin"] for x in rows) + 1

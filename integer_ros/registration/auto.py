@@ -11,8 +11,9 @@ both poses are then scored by the same above-ground overlap of the scans' points
 degrees still lands most keypoints near some surface), and the FPFH pose replaces the
 learned one only with ``auto_switch_margin`` more overlap (or an equal overlap when only
 FPFH converged) and, with ``auto_confirm_keypoints``, a larger keypoint overlap too (far
-car pairs: a wrong FPFH pose can land more of the points, not more of the keypoints).  So a confident learned pair costs one
-overlap score more than ``learned``, and a weak one the FPFH description and matching.
+car pairs: a wrong FPFH pose can land more of the points, not more of the keypoints).
+So a confident learned pair costs one overlap score more than ``learned``, and a weak
+one the FPFH description and matching.
 
 Pure numpy; the Registrator supplies the results and the score.
 """
