@@ -29,20 +29,6 @@ def is_weak(result, cfg: RegistrationConfig) -> bool:
             or not result.overlap >= cfg.auto_min_overlap)  # NaN overlap: weak
 
 
-def fpfh_wins(learned, fpfh, margin: float, by_keypoints: bool = False,
-              confirm_keypoints: bool = False) -> bool:
-    """Whether the FPFH result replaces the learned one (both ``choice_overlap`` set;
-    ``by_keypoints``: compared by their ``overlap``, as ``auto_score_voxel: 0`` does;
-    ``confirm_keypoints``: FPFH's keypoint ``overlap`` must be larger too)."""
-    lo, fo = ((learned.overlap, fpfh.overlap) if by_keypoints
-              else (learned.choice_overlap, fpfh.choice_overlap))
-    if confirm_keypoints and not fpfh.overlap > learned.overlap:
-        return False
-    if fo > lo + margin:
-        return True
-    return abs(fo - lo) <= margin and fpfh.converged and not learned.converged
-
-
 CHOICES = ("points", "points+keypoints", "keypoints")  # how a weak pair's poses are compared
 
 
@@ -54,13 +40,30 @@ def choice_of(cfg: RegistrationConfig) -> str:
     return "points+keypoints" if cfg.auto_confirm_keypoints else "points"
 
 
+def _check_choice(choice: str) -> None:
+    if choice not in CHOICES:
+        raise ValueError(f"choice '{choice}': use one of {', '.join(CHOICES)}")
+
+
+def fpfh_wins(learned, fpfh, margin: float, choice: str = "points") -> bool:
+    """Whether the FPFH result replaces the learned one by ``choice`` (one of CHOICES):
+    "points" compares their ``choice_overlap``, "keypoints" their ``overlap`` (as
+    ``auto_score_voxel: 0`` does), "points+keypoints" the points with FPFH's keypoint
+    ``overlap`` larger too."""
+    _check_choice(choice)
+    if choice == "points+keypoints" and not fpfh.overlap > learned.overlap:
+        return False
+    lo, fo = ((learned.overlap, fpfh.overlap) if choice == "keypoints"
+              else (learned.choice_overlap, fpfh.choice_overlap))
+    if fo > lo + margin:
+        return True
+    return abs(fo - lo) <= margin and fpfh.converged and not learned.converged
+
+
 def keeps_fpfh(learned, fpfh, cfg: RegistrationConfig, choice: str | None = None) -> bool:
     """auto's decision from both results: FPFH's pose where the learned one is weak and
     FPFH's wins by ``choice`` (one of CHOICES; None: ``cfg``'s), to replay other
     thresholds and choices on results already made."""
     choice = choice_of(cfg) if choice is None else choice
-    if choice not in CHOICES:
-        raise ValueError(f"choice '{choice}': use one of {', '.join(CHOICES)}")
-    return is_weak(learned, cfg) and fpfh_wins(learned, fpfh, cfg.auto_switch_margin,
-                                               choice == "keypoints",
-                                               choice == "points+keypoints")
+    _check_choice(choice)
+    return is_weak(learned, cfg) and fpfh_wins(learned, fpfh, cfg.auto_switch_margin, choice)

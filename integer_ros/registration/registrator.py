@@ -337,7 +337,7 @@ class Registrator:
         """The learned result, or FPFH's where the learned one is weak and FPFH's overlaps
         more (auto.py): weakness by the learned keypoints' overlap, the choice by the
         scans' points at ``auto_score_voxel``."""
-        from integer_ros.registration.auto import fpfh_wins, is_weak
+        from integer_ros.registration.auto import choice_of, fpfh_wins, is_weak
 
         r = self.cfg.registration
         learned = self._register_checked(source, target)
@@ -358,8 +358,7 @@ class Registrator:
         for res in (learned, fpfh):
             res.choice_overlap = choose(res.T_target_source)
         spent = learned.timings_ms["total"] + _ms(t0)
-        if fpfh_wins(learned, fpfh, r.auto_switch_margin,
-                     confirm_keypoints=r.auto_confirm_keypoints):
+        if fpfh_wins(learned, fpfh, r.auto_switch_margin, choice_of(r)):
             best, other = fpfh, learned
         else:
             best, other = learned, fpfh

@@ -107,11 +107,11 @@ def test_confirming_keypoints_keep_a_learned_pose_that_lands_more_keypoints():
     # a far car pair: the wrong FPFH pose lands more of the points, fewer of the keypoints
     learned, fpfh = _result(overlap=0.30, choice=0.04), _result(overlap=0.25, choice=0.08)
     assert fpfh_wins(learned, fpfh, 0.02)
-    assert not fpfh_wins(learned, fpfh, 0.02, confirm_keypoints=True)
+    assert not fpfh_wins(learned, fpfh, 0.02, "points+keypoints")
     # where both scores agree FPFH's pose still wins, and a keypoint tie keeps learned
-    assert fpfh_wins(_result(overlap=0.20, choice=0.04), fpfh, 0.02, confirm_keypoints=True)
+    assert fpfh_wins(_result(overlap=0.20, choice=0.04), fpfh, 0.02, "points+keypoints")
     assert not fpfh_wins(_result(overlap=0.25, choice=0.04), fpfh, 0.02,
-                         confirm_keypoints=True)
+                         "points+keypoints")
     r = RegistrationConfig(method="auto", auto_min_overlap=0.5)
     assert keeps_fpfh(learned, fpfh, dataclasses.replace(r, auto_confirm_keypoints=False))
     confirmed = dataclasses.replace(r, auto_confirm_keypoints=True)
