@@ -320,7 +320,11 @@ def test_runner_up_poses_are_the_other_consistent_cluster_and_distinct():
     res = sc2pcr(src, tgt, SC2PCRConfig(), alternatives=3)
     rre, rte = transform_errors(res.T_target_source, T1)
     assert rre < 0.5 and rte < 0.1, (rre, rte)
+    assert repr(res.alternatives) == "RunnerUps(unread)"  # refined on first read
     assert 1 <= len(res.alternatives) <= 3
+    assert repr(res.alternatives).startswith("RunnerUps([array(")
+    again = sc2pcr(src, tgt, SC2PCRConfig(), alternatives=3).alternatives
+    assert again == list(res.alternatives)  # the same poses, read later or at once
     rre, rte = transform_errors(res.alternatives[0], T2)
     assert rre < 0.5 and rte < 0.1, (rre, rte)
     poses = [res.T_target_source, *res.alternatives]

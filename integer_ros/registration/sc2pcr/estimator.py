@@ -9,8 +9,9 @@ correspondences ``src[i] <-> tgt[i]`` (mostly outliers), the estimator
 4. grows a consensus set per seed from second-order compatibility (two stages),
 5. fits one weighted rigid transform per seed, all seeds at once,
 6. keeps the hypothesis with most inliers and refines it on its inliers;
-7. optionally also refines the runners-up that differ from it (distinct poses with the
-   next inlier counts), for a caller that checks poses by other means (overlap.py).
+7. optionally also gives the runners-up that differ from it (distinct poses with the
+   next inlier counts, refined when first read: a caller that checks poses by other
+   means, overlap.py, reads them only for a doubtful result).
 
 Everything runs on the device of the inputs.  The pieces are small pure functions so the
 training code (Feature-Geometry Clustering) can reuse :func:`estimate_pose`: the
@@ -23,6 +24,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,7 +51,7 @@ from integer_ros.registration.sc2pcr.pose_fit import (
     weighted_kabsch,
 )
 
-__all__ = ["SC2PCRResult", "compatibility", "consensus_sets", "consensus_subsets",
+__all__ = ["RunnerUps", "SC2PCRResult", "compatibility", "consensus_sets", "consensus_subsets",
            "consensus_weights", "count_inliers", "distinct_runners_up", "estimate_pose",
            "hard_compatibility_", "leading_eigenvector", "refine_pose", "residuals", "sc2pcr",
            "second_order_compatibility", "select_seeds", "weighted_kabsch"]
@@ -77,7 +79,8 @@ class SC2PCRResult:
         converged: False when the input was degenerate (identity returned).
         timings: wall time per stage in milliseconds.
         alternatives: ``(4, 4) float64`` refined runner-up poses, each distinct from the
-            result and from each other, by decreasing inlier count (empty unless asked).
+            result and from each other, by decreasing inlier count (empty unless asked;
+            a :class:`RunnerUps`, refined on first read).
     """
 
     T_target_source: np.ndarray
@@ -87,7 +90,40 @@ class SC2PCRResult:
     num_seeds: int
     converged: bool
     timings: dict[str, float] = field(default_factory=dict)
-    alternatives: list[np.ndarray] = field(default_factory=list)
+    alternatives: Sequence[np.ndarray] = field(default_factory=list)
+
+
+class RunnerUps(Sequence):
+    """SC2-PCR's runner-up poses, refined on first read (each costs a refinement on all
+    correspondences; a caller that reads them only for a weak result pays for them
+    there).  A sequence of ``(4, 4) float64`` arrays; equal to a list of the same."""
+
+    def __init__(self, make: Callable[[], list[np.ndarray]]):
+        self._make: Callable[[], list[np.ndarray]] | None = make
+        self._poses: list[np.ndarray] = []
+
+    def _read(self) -> list[np.ndarray]:
+        if self._make is not None:
+            with torch.no_grad():
+                self._poses = self._make()
+            self._make = None  # its tensors go with it
+        return self._poses
+
+    def __len__(self) -> int:
+        return len(self._read())
+
+    def __getitem__(self, i):
+        return self._read()[i]
+
+    def __eq__(self, other) -> bool:
+        mine, theirs = self._read(), list(other)
+        return len(mine) == len(theirs) and all(
+            np.array_equal(a, b) for a, b in zip(mine, theirs))
+
+    __hash__ = None  # mutable on first read
+
+    def __repr__(self) -> str:
+        return "RunnerUps(unread)" if self._make is not None else f"RunnerUps({self._poses!r})"
 
 
 def _near_pairs(points: torch.Tensor, radius: float, max_candidates: int) -> torch.Tensor | None:
@@ -349,9 +385,9 @@ def distinct_runners_up(hyps: torch.Tensor, counts: torch.Tensor, best: torch.Te
 
 def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
                 clock: _Clock, alternatives: int = 0
-                ) -> tuple[torch.Tensor, int, list[torch.Tensor]]:
+                ) -> tuple[torch.Tensor, int, Callable[[], list[torch.Tensor]]]:
     """Best refined transform of centred float32 correspondences, the seed count and
-    up to ``alternatives`` refined distinct runners-up."""
+    a function that gives up to ``alternatives`` refined distinct runners-up."""
     n = len(src)
     device, kernel = src.device, sc2_kernel(src.device)
     # int8: a separate 0/1 matrix is written with the soft one; bits: the packed columns
@@ -412,28 +448,31 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
     clock.lap("hypotheses")
     T = refine_pose(best, src, tgt, cfg.refine_threshold, cfg.refine_iters)
     clock.lap("refine")
-    # refinement can pull two distinct hypotheses onto one pose: candidates are refined
-    # in order and kept while distinct from the answer and the ones kept
-    others: list[torch.Tensor] = []
-    for i in distinct_runners_up(hyps, counts, best, 3 * alternatives):
-        refined = refine_pose(hyps[i], src, tgt, cfg.refine_threshold, cfg.refine_iters)
-        if not _near(refined, torch.stack([T, *others])).any():
-            others.append(refined)
-            if len(others) == alternatives:
-                break
-    if alternatives:
-        clock.lap("alternatives")
-    return T, len(seeds), others
+
+    def runner_ups() -> list[torch.Tensor]:
+        # refinement can pull two distinct hypotheses onto one pose: candidates are
+        # refined in order and kept while distinct from the answer and the ones kept
+        others: list[torch.Tensor] = []
+        for i in distinct_runners_up(hyps, counts, best, 3 * alternatives):
+            refined = refine_pose(hyps[i], src, tgt, cfg.refine_threshold, cfg.refine_iters)
+            if not _near(refined, torch.stack([T, *others])).any():
+                others.append(refined)
+                if len(others) == alternatives:
+                    break
+        return others
+
+    return T, len(seeds), runner_ups
 
 
 def _solve(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig, seed: int,
            threshold: float, alternatives: int = 0
-           ) -> tuple[torch.Tensor, torch.Tensor, int, bool, dict[str, float], list[torch.Tensor]]:
+           ) -> tuple[torch.Tensor, torch.Tensor, int, bool, dict[str, float],
+                      Callable[[], list[torch.Tensor]]]:
     """Shared body of :func:`estimate_pose` and :func:`sc2pcr` (see there).
 
     Returns:
         T ``(4, 4) float64``, inlier mask ``(K,)``, seed count, converged, timings,
-        runner-up poses (float64, uncentred).
+        a function giving the runner-up poses (float64, uncentred).
     """
     if len(src) != len(tgt):
         raise ValueError(f"src and tgt differ in length: {len(src)} vs {len(tgt)}")
@@ -447,10 +486,10 @@ def _solve(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig, seed: int,
     a64, b64 = src64[idx], tgt64[idx]  # (N, 3)
     if _is_degenerate(a64) or _is_degenerate(b64):
         mask = torch.zeros(len(src), dtype=torch.bool, device=device)
-        return eye, mask, 0, False, clock.total(), []
+        return eye, mask, 0, False, clock.total(), list
     # Centred float32: full speed, and the inlier-count expansion stays precise.
     ca, cb = a64.mean(dim=0), b64.mean(dim=0)
-    T_c, num_seeds, others = _hypothesis((a64 - ca).float(), (b64 - cb).float(), cfg, clock,
+    T_c, num_seeds, runner_ups = _hypothesis((a64 - ca).float(), (b64 - cb).float(), cfg, clock,
                                          alternatives)
 
     def uncentred(T_c: torch.Tensor) -> torch.Tensor:  # b = R (a - ca) + t_c + cb
@@ -463,7 +502,8 @@ def _solve(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig, seed: int,
     r[valid] = residuals(T, src64[valid], tgt64[valid])
     mask = r < threshold
     clock.lap("inliers")
-    return T, mask, num_seeds, True, clock.total(), [uncentred(o) for o in others]
+    return (T, mask, num_seeds, True, clock.total(),
+            lambda: [uncentred(o) for o in runner_ups()])
 
 
 def _as_tensor(x: np.ndarray | torch.Tensor) -> torch.Tensor:
@@ -507,8 +547,9 @@ def sc2pcr(src: np.ndarray | torch.Tensor, tgt: np.ndarray | torch.Tensor,
         tgt: ``(K, 3)`` target points; torch inputs are processed on their device.
         cfg: estimator settings (defaults: KITTI).
         seed: subsampling seed when ``K > cfg.max_correspondences``.
-        alternatives: also return up to this many refined runner-up poses that differ
-            from the result by more than 2 m or 5 deg (by decreasing inlier count).
+        alternatives: also give up to this many refined runner-up poses that differ
+            from the result by more than 2 m or 5 deg (by decreasing inlier count),
+            refined when the result's ``alternatives`` are first read.
 
     Returns:
         An :class:`SC2PCRResult`; degenerate input (fewer than 3 valid pairs, points on
@@ -517,10 +558,12 @@ def sc2pcr(src: np.ndarray | torch.Tensor, tgt: np.ndarray | torch.Tensor,
     cfg = cfg or SC2PCRConfig()
     a, b = _as_tensor(src), _as_tensor(tgt)
     with torch.no_grad():
-        T, mask, num_seeds, ok, timings, others = _solve(a, b, cfg, seed, cfg.inlier_threshold,
-                                                         alternatives)
+        T, mask, num_seeds, ok, timings, runner_ups = _solve(
+            a, b, cfg, seed, cfg.inlier_threshold, alternatives)
     k, num = len(a), int(mask.sum())
     return SC2PCRResult(T_target_source=T.cpu().numpy(), inlier_mask=mask.cpu().numpy(),
                         num_inliers=num, inlier_ratio=num / k if k else 0.0,
                         num_seeds=num_seeds, converged=ok, timings=timings,
-                        alternatives=[o.cpu().numpy() for o in others])
+                        alternatives=RunnerUps(
+                            lambda: [o.cpu().numpy() for o in runner_ups()])
+                        if alternatives else [])
