@@ -163,10 +163,12 @@ class RegistrationConfig:
     # scored by overlap on a retried pair; one replaces its attempt's pose with
     # yaw_switch_margin more overlap. A translation slide along a street keeps many
     # inliers but little above-ground overlap. 0: off. Needs the overlap check, which runs
-    # when yaw_priors_deg is set or this is > 0. 10, chosen on validation sim06 + sim07
-    # (354 pairs, one description per scan) among 0 / 3 / 6 / 10: learned mRR 72.0 /
-    # 77.2 / 80.1 / 82.2, auto 79.9 / 84.2 / 86.8 / 88.7 (docs/RESULTS.md, "Runner-up poses")
-    pose_alternatives: int = 10
+    # when yaw_priors_deg is set or this is > 0; only a weak result refines and scores
+    # them. 64, chosen on validation sim06 + sim07 (354 pairs, one description per scan)
+    # among 0 / 3 / 6 / 10 / 20 / 32 / 64: learned mRR 72.0 / 77.2 / 80.1 / 82.2 / 84.3 /
+    # 85.1 / 85.4, auto 79.9 / 84.2 / 86.8 / 88.7 / 90.0 / 90.3 / 90.3 (docs/RESULTS.md,
+    # "Runner-up poses")
+    pose_alternatives: int = 64
     # method "auto" (registration/auto.py): a learned result is weak, and FPFH + SC2-PCR
     # runs too, when its scene does not constrain the pose (min_constraint_ratio), it has
     # fewer inliers than auto_min_inliers or it overlaps less above-ground structure than
@@ -174,18 +176,20 @@ class RegistrationConfig:
     # structure (yaw_priors.py), so the overlap judges: right HDL-64 poses overlap
     # 0.35-0.88 on val sim 07, wrong ones at most 0.28; on the real wide-FOV scans of the
     # shared data, against references through their consecutive scans, the shipped
-    # weights' wrong poses (with their runner-up poses) overlap below 0.55 but one (0.67,
-    # 38 inliers of the CLI's 5000 samples, below the bar of 100): so every wrong one is
+    # weights' wrong poses (with their 64 runner-up poses) overlap below 0.55 but one
+    # (0.657, 56 inliers of the CLI's 5000 samples, below the bar of 100): every wrong one is
     # weak and auto is at or above FPFH + SC2-PCR at every time gap (docs/RESULTS.md,
     # "The choice in clutter").
     auto_min_inliers: int = 100
     auto_min_overlap: float = 0.55
     auto_switch_margin: float = 0.02  # FPFH's pose needs this much more overlap to win
     # the choice between the two poses of a weak pair: the above-ground overlap of the
-    # scans' points at this voxel (m), within this distance; the keypoint overlap above is
-    # too loose for clutter, where a pose turned tens of degrees still lands most keypoints
-    # near some surface. 0: the keypoint overlap.
-    auto_score_voxel: float = 0.15
+    # scans' points at this voxel (m), within this distance, or at 0 the keypoint overlap
+    # above. 0 on the command line: with its 64 runner-up poses the keypoints choose as
+    # the points do on every simulated validation set and keep one more right FPFH pose
+    # of the real wide-FOV scans (mRR 94.7 against 93.0; docs/RESULTS.md, "The choice in
+    # clutter"); the node's coarse learned path chooses by the points at 0.15 m
+    auto_score_voxel: float = 0.0
     # and FPFH's pose must overlap more by the keypoints too (at all): far car pairs, whose
     # right learned poses overlap the points little, keep them where a wrong FPFH pose lands
     # more points but fewer keypoints (docs/RESULTS.md, "The choice in clutter")
@@ -426,8 +430,8 @@ def validate(cfg: Any) -> None:
                "registration.min_constraint_ratio must be in [0, 1]")
         _check(0.0 <= cfg.yaw_retry_below_overlap <= 1.0 and cfg.yaw_switch_margin >= 0.0,
                "registration: need 0 <= yaw_retry_below_overlap <= 1, yaw_switch_margin >= 0")
-        _check(0 <= cfg.pose_alternatives <= 32,
-               "registration.pose_alternatives must be in [0, 32]")
+        _check(0 <= cfg.pose_alternatives <= 128,
+               "registration.pose_alternatives must be in [0, 128]")
         _check(cfg.auto_min_inliers >= 0 and 0.0 <= cfg.auto_min_overlap <= 1.0
                and cfg.auto_switch_margin >= 0.0,
                "registration: need auto_min_inliers >= 0, 0 <= auto_min_overlap <= 1, "
@@ -544,6 +548,7 @@ class RegisterNodeConfig(RegistratorConfig):
     # HDL-64E drive (learned and auto); the other validation sets read the same
     registration: RegistrationConfig = field(
         default_factory=lambda: RegistrationConfig(auto_min_inliers=5, auto_min_overlap=0.5,
+                                                   auto_score_voxel=0.15,
                                                    pose_alternatives=0))
     node: RegisterNodeSection = field(default_factory=RegisterNodeSection)
 

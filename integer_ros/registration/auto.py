@@ -6,12 +6,14 @@ constrains every direction (``min_constraint_ratio``, degeneracy.py) and a floor
 SC2-PCR inliers (``auto_min_inliers``; not ``min_inliers``, the bar of ``converged``: on
 the validation sets a wrong learned pose never overlaps 0.5, while right ones of
 hand-held and robot pairs at the node's 0.5 m grid keep as few as 5 inliers).  Only a weak result also runs FPFH + SC2-PCR;
-both poses are then scored by the same above-ground overlap of the scans' points at
-``auto_score_voxel`` (a finer score than the keypoints': in clutter a pose turned tens of
-degrees still lands most keypoints near some surface), and the FPFH pose replaces the
-learned one only with ``auto_switch_margin`` more overlap (or an equal overlap when only
-FPFH converged) and, with ``auto_confirm_keypoints``, a larger keypoint overlap too (far
-car pairs: a wrong FPFH pose can land more of the points, not more of the keypoints).
+both poses are then scored by the same above-ground overlap: of the keypoints on the
+command line (``auto_score_voxel: 0``), of the scans' points at ``auto_score_voxel`` in
+the node (a finer score than the keypoints' for its coarse student: in clutter a pose
+turned tens of degrees still lands most keypoints near some surface).  The FPFH pose
+replaces the learned one only with ``auto_switch_margin`` more overlap (or an equal
+overlap when only FPFH converged) and, by the points with ``auto_confirm_keypoints``, a
+larger keypoint overlap too (far car pairs: a wrong FPFH pose can land more of the
+points, not more of the keypoints).
 So a confident learned pair costs one overlap score more than ``learned``, and a weak
 one the FPFH description and matching.
 

@@ -70,9 +70,9 @@ def test_weights_rows_and_pooled_bags(small_bag, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "[run_a/student]" in printed and "[run_b/student]" in printed
     two = json.loads((tmp_path / "two" / "latest" / "summary.json").read_text())
-    # the command line's learned rows score 10 runner-up poses, and their names say so
-    assert set(two["rows"]) == {"learned+sc2pcr+alt10 [run_a/student]",
-                                "learned+sc2pcr+alt10 [run_b/student]", "fpfh+sc2pcr"}
+    # the command line's learned rows score 64 runner-up poses, and their names say so
+    assert set(two["rows"]) == {"learned+sc2pcr+alt64 [run_a/student]",
+                                "learned+sc2pcr+alt64 [run_b/student]", "fpfh+sc2pcr"}
     assert two["pairs_per_method"] == 2 * one["pairs"] > 0
     weights = {m["weights"] for m in two["methods"]}
     assert weights == {str(a), str(b), None}

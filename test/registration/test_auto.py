@@ -7,7 +7,12 @@ import pytest
 import torch
 from test_registrator import sim_pair  # noqa: F401  (module fixture)
 
-from integer_ros.config import RegistrationConfig, RegistratorConfig, load_config
+from integer_ros.config import (
+    RegisterNodeConfig,
+    RegistrationConfig,
+    RegistratorConfig,
+    load_config,
+)
 from integer_ros.errors import ConfigError
 from integer_ros.geometry import transform_errors
 from integer_ros.registration.auto import choice_of, fpfh_wins, is_weak, keeps_fpfh
@@ -48,10 +53,12 @@ def random_checkpoint(tmp_path):
     return save_checkpoint(tmp_path / "w.pt", ResUNet(mcfg), mcfg)
 
 
-def test_weak_learned_result_takes_the_fpfh_pose(sim_pair, random_checkpoint):  # noqa: F811
+@pytest.mark.parametrize("voxel", [0.15, 0.0])  # the node's choice by the points, the CLI's
+def test_weak_learned_result_takes_the_fpfh_pose(sim_pair, random_checkpoint, voxel):  # noqa: F811
     src, tgt, T_gt = sim_pair
     # random weights, the scans as given: their learned pose is far off on this pair
-    reg = Registrator(auto_cfg(f"model.checkpoint={random_checkpoint}", "data.level=false"))
+    reg = Registrator(auto_cfg(f"model.checkpoint={random_checkpoint}", "data.level=false",
+                               f"registration.auto_score_voxel={voxel}"))
     source, target = reg.describe(src), reg.describe(tgt)
     learned = reg._register_checked(source, target)  # what random weights give alone
     result = reg.register_features(source, target)
@@ -63,10 +70,12 @@ def test_weak_learned_result_takes_the_fpfh_pose(sim_pair, random_checkpoint):  
     assert transform_errors(learned.T_target_source, T_gt)[1] > 1.0
     margin = reg.cfg.registration.auto_switch_margin
     assert result.choice_overlap > result.fallback_overlap + margin
-    # the choice scores the scans' points at auto_score_voxel, kept on the scans
-    voxel = reg.cfg.registration.auto_score_voxel
-    assert source.fine is not None and len(source.fine) < len(source.points)
-    assert len(np.unique(np.floor(source.fine / voxel), axis=0)) == len(source.fine)
+    if voxel > 0:  # the choice scores the scans' points at auto_score_voxel, kept on the scans
+        assert source.fine is not None and len(source.fine) < len(source.points)
+        assert len(np.unique(np.floor(source.fine / voxel), axis=0)) == len(source.fine)
+    else:  # by the keypoints: the choice's overlaps are the keypoint overlaps
+        assert source.fine is None
+        assert result.choice_overlap == result.overlap
     assert result.timings_ms["total"] >= result.timings_ms["auto_fallback"] > 0
     # the next pair reuses the FPFH description kept on the scan
     kept = source.fallback
@@ -112,7 +121,7 @@ def test_confirming_keypoints_keep_a_learned_pose_that_lands_more_keypoints():
     assert fpfh_wins(_result(overlap=0.20, choice=0.04), fpfh, 0.02, "points+keypoints")
     assert not fpfh_wins(_result(overlap=0.25, choice=0.04), fpfh, 0.02,
                          "points+keypoints")
-    r = RegistrationConfig(method="auto", auto_min_overlap=0.5)
+    r = RegistrationConfig(method="auto", auto_min_overlap=0.5, auto_score_voxel=0.15)
     assert keeps_fpfh(learned, fpfh, dataclasses.replace(r, auto_confirm_keypoints=False))
     confirmed = dataclasses.replace(r, auto_confirm_keypoints=True)
     assert choice_of(confirmed) == "points+keypoints"
@@ -125,7 +134,7 @@ def test_confirming_keypoints_keep_a_learned_pose_that_lands_more_keypoints():
 def test_keeps_fpfh_replays_the_decision_for_other_thresholds_and_choices():
     learned, fpfh = _result(overlap=0.45, choice=0.2), _result(overlap=0.44, choice=0.4)
     r = RegistrationConfig(method="auto", auto_min_inliers=100, auto_min_overlap=0.5,
-                           auto_confirm_keypoints=False)
+                           auto_score_voxel=0.15, auto_confirm_keypoints=False)
     assert keeps_fpfh(learned, fpfh, r)  # weak, and FPFH's points overlap more
     assert not keeps_fpfh(learned, fpfh, r, choice="keypoints")  # keypoints: a tie
     assert choice_of(dataclasses.replace(r, auto_score_voxel=0)) == "keypoints"
@@ -162,7 +171,8 @@ def test_the_choice_score_tells_a_turned_pose_from_the_right_one_better_in_clutt
     tgt = scene + rng.normal(0, 0.02, scene.shape)
     turned = np.eye(4)
     turned[:3, :3] = rotation_about_axis(np.array([0.0, 0.0, 1.0]), np.deg2rad(40))
-    r = RegistrationConfig()
+    r = RegisterNodeConfig().registration  # the node chooses by the points
+    assert r.auto_score_voxel > 0
 
     def share_of_right(voxel, radius):  # the turned pose's score over the right one's
         def thin(p):

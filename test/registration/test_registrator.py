@@ -155,8 +155,9 @@ def test_pose_alternatives_alone_run_the_overlap_check_and_keep_a_right_pose(sim
     assert result.alternative == 0 and result.yaw_prior_deg == 0.0
     d = result.to_dict()
     assert "alternatives" not in d and d["first_overlap"] == result.first_overlap
-    with pytest.raises(Exception, match="pose_alternatives"):
-        small_cfg("registration.pose_alternatives=-1")
+    for bad in ("-1", "129"):
+        with pytest.raises(Exception, match="pose_alternatives"):
+            small_cfg(f"registration.pose_alternatives={bad}")
 
 
 def _thread_recorder(reg):
