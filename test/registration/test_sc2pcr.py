@@ -19,6 +19,7 @@ from integer_ros.registration.sc2pcr.estimator import (
     hard_compatibility_,
     leading_eigenvector,
     refine_pose,
+    refine_poses,
     residuals,
     sc2pcr,
     second_order_compatibility,
@@ -278,6 +279,30 @@ def test_refine_pose_improves_a_rough_start():
     T = refine_pose(rough, a, b, threshold=1.2, iters=20)
     rre, rte = transform_errors(T.numpy(), T_gt)
     assert rte < 0.02 and rre < 0.1
+
+
+def test_refine_poses_is_refine_pose_of_each():
+    """The batched refinement fits and stops each pose as refine_pose does: starts near
+    the answer, far off, and one with fewer than 3 inliers (left as it is)."""
+    src, tgt, T_gt, _ = make_problem(10, inlier_ratio=0.3)
+    centre = src.mean(0)
+    a = torch.from_numpy(src - centre)
+    b = torch.from_numpy(tgt - centre)
+    shift = np.eye(4)
+    shift[:3, 3] = -centre
+    T_c = shift @ T_gt @ np.linalg.inv(shift)  # the transform of the centred points
+    rng = np.random.default_rng(6)
+    starts = [T_c @ make_transform(rotation_about_axis(rng.normal(size=3), s), rng.normal(0, d, 3))
+              for s, d in [(0.01, 0.3), (0.03, 0.5), (0.2, 3.0), (0.5, 8.0)]]
+    starts.append(make_transform(np.eye(3), [500.0, 0.0, 0.0]))  # no inliers at all
+    T0 = torch.from_numpy(np.stack(starts))
+    batched = refine_poses(T0, a, b, threshold=1.2, iters=20)
+    one_by_one = torch.stack([refine_pose(t, a, b, threshold=1.2, iters=20) for t in T0])
+    torch.testing.assert_close(batched, one_by_one, atol=1e-6, rtol=0)
+    torch.testing.assert_close(batched[-1], T0[-1])  # under 3 inliers: not re-fitted
+    rre, rte = transform_errors(batched[0].numpy(), T_c)
+    assert rte < 0.02 and rre < 0.1
+    assert refine_poses(T0[:0], a, b, threshold=1.2, iters=20).shape == (0, 4, 4)
 
 
 def test_int8_second_order_is_the_bfloat16_matmul_bit_for_bit():

@@ -47,14 +47,16 @@ from integer_ros.registration.sc2pcr.compatibility import (
 from integer_ros.registration.sc2pcr.pose_fit import (
     count_inliers,
     refine_pose,
+    refine_poses,
     residuals,
     weighted_kabsch,
 )
 
 __all__ = ["RunnerUps", "SC2PCRResult", "compatibility", "consensus_sets", "consensus_subsets",
            "consensus_weights", "count_inliers", "distinct_runners_up", "estimate_pose",
-           "hard_compatibility_", "leading_eigenvector", "refine_pose", "residuals", "sc2pcr",
-           "second_order_compatibility", "select_seeds", "weighted_kabsch"]
+           "hard_compatibility_", "leading_eigenvector", "refine_pose", "refine_poses",
+           "residuals", "sc2pcr", "second_order_compatibility", "select_seeds",
+           "weighted_kabsch"]
 
 # Rows of the dense NMS fallback per block: bounded temporaries.
 _BLOCK_ELEMENTS = 1 << 20
@@ -451,14 +453,20 @@ def _hypothesis(src: torch.Tensor, tgt: torch.Tensor, cfg: SC2PCRConfig,
 
     def runner_ups() -> list[torch.Tensor]:
         # refinement can pull two distinct hypotheses onto one pose: candidates are
-        # refined in order and kept while distinct from the answer and the ones kept
+        # refined in order, a batch of `alternatives` at a time, and kept while distinct
+        # from the answer and the ones kept
         others: list[torch.Tensor] = []
-        for i in distinct_runners_up(hyps, counts, best, 3 * alternatives):
-            refined = refine_pose(hyps[i], src, tgt, cfg.refine_threshold, cfg.refine_iters)
-            if not _near(refined, torch.stack([T, *others])).any():
-                others.append(refined)
-                if len(others) == alternatives:
-                    break
+        if alternatives <= 0:
+            return others
+        order = distinct_runners_up(hyps, counts, best, 3 * alternatives)
+        for start in range(0, len(order), alternatives):
+            batch = hyps[order[start:start + alternatives]]
+            for refined in refine_poses(batch, src, tgt, cfg.refine_threshold,
+                                        cfg.refine_iters):
+                if not _near(refined, torch.stack([T, *others])).any():
+                    others.append(refined)
+                    if len(others) == alternatives:
+                        return others
         return others
 
     return T, len(seeds), runner_ups

@@ -36,16 +36,23 @@ def weighted_kabsch(src: torch.Tensor, tgt: torch.Tensor,
     ca = (w[..., None] * a).sum(dim=1)  # (B, 3)
     cb = (w[..., None] * b).sum(dim=1)
     H = (a - ca[:, None]).transpose(1, 2) @ (w[..., None] * (b - cb[:, None]))  # (B, 3, 3)
+    T = _rigid_from_covariance(H, ca, cb)
+    return T[0] if single else T
+
+
+def _rigid_from_covariance(H: torch.Tensor, ca: torch.Tensor, cb: torch.Tensor) -> torch.Tensor:
+    """``(B, 4, 4)`` float64 ``b ~ R a + t`` from the weighted cross-covariances
+    ``(B, 3, 3)`` and the weighted centroids ``(B, 3)`` (Kabsch, no reflection)."""
     U, _, Vh = torch.linalg.svd(H)
     V = Vh.transpose(1, 2)
-    fix = torch.ones(len(H), 3, dtype=torch.float64, device=a.device)  # (B, 3)
+    fix = torch.ones(len(H), 3, dtype=torch.float64, device=H.device)  # (B, 3)
     fix[:, 2] = torch.sign(torch.linalg.det(V @ U.transpose(1, 2)))
     fix[fix == 0] = 1.0
     R = (V * fix[:, None, :]) @ U.transpose(1, 2)  # (B, 3, 3)
-    T = torch.eye(4, dtype=torch.float64, device=a.device).repeat(len(H), 1, 1)
+    T = torch.eye(4, dtype=torch.float64, device=H.device).repeat(len(H), 1, 1)
     T[:, :3, :3] = R
     T[:, :3, 3] = cb - (R @ ca[..., None])[..., 0]
-    return T[0] if single else T
+    return T
 
 
 def residuals(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
@@ -105,4 +112,54 @@ def refine_pose(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor, threshold
         previous = count
         w = 1.0 / (1.0 + (r[inl] / threshold) ** 2)
         T = weighted_kabsch(src[inl], tgt[inl], w)
+    return T
+
+
+def refine_poses(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor, threshold: float,
+                 iters: int) -> torch.Tensor:
+    """:func:`refine_pose` of many transforms of the same correspondences at once.
+
+    Each pose is re-fitted as :func:`refine_pose` re-fits it, and stops where it would
+    (its inlier count holds or falls below 3), but all poses still moving share one
+    pass per iteration of float64 matrix products: the squared residuals as in
+    :func:`count_inliers` (``(M, 15) @ (15, N)``; the weights ``1 / (1 + r^2 / thr^2)``
+    need no root) and the weighted cross-covariances as ``(M, N) @ (N, 9)``, so no
+    ``(M, N, 3)`` tensor is built.
+
+    Args:
+        T: ``(B, 4, 4)`` initial transforms.
+        src, tgt: ``(N, 3)`` correspondences (centred: the squares are expanded).
+        threshold: inlier radius of the refinement (m).
+        iters: at most this many re-fits of each.
+
+    Returns:
+        ``(B, 4, 4) float64`` refined transforms.
+    """
+    T = T.to(torch.float64).clone()
+    if len(T) == 0:
+        return T
+    a, b = src.to(torch.float64), tgt.to(torch.float64)  # (N, 3)
+    ab = (a[:, :, None] * b[:, None, :]).reshape(-1, 9)  # (N, 9): a_i b_j
+    feats = torch.cat([ab.reshape(-1, 3, 3).transpose(1, 2).reshape(-1, 9), a, b], dim=1)
+    base = (a * a).sum(dim=1) + (b * b).sum(dim=1)  # (N,)
+    thr_sq = threshold * threshold
+    previous = torch.full((len(T),), -1, dtype=torch.int64, device=T.device)
+    moving = torch.arange(len(T), device=T.device)
+    for _ in range(iters):
+        R, t = T[moving, :3, :3], T[moving, :3, 3]  # (M, 3, 3), (M, 3)
+        coef = torch.cat([-2.0 * R.reshape(-1, 9),
+                          2.0 * (R.transpose(1, 2) @ t[..., None])[..., 0], -2.0 * t], dim=1)
+        sq = torch.addmm(base, coef, feats.T).add_((t * t).sum(dim=1, keepdim=True))  # (M, N)
+        inl = sq < thr_sq
+        count = inl.sum(dim=1)  # (M,)
+        go = (count != previous[moving]) & (count >= 3)
+        previous[moving] = count
+        moving, sq, inl = moving[go], sq[go], inl[go]
+        if len(moving) == 0:
+            break
+        w = torch.where(inl, 1.0 / (1.0 + sq / thr_sq), 0.0)
+        w = w / w.sum(dim=1, keepdim=True)  # (M, N), >= 3 inliers each
+        ca, cb = w @ a, w @ b  # (M, 3)
+        H = (w @ ab).reshape(-1, 3, 3) - ca[:, :, None] * cb[:, None, :]  # (M, 3, 3)
+        T[moving] = _rigid_from_covariance(H, ca, cb)
     return T
