@@ -1,6 +1,6 @@
 """The shipped weights keep the README's figure on the bundled sample bag (slow).
 
-README, "sample bag, shipped weights, auto": RR 100 / 100 / 100 / 100 / 70, mRR 94.0
+README, "sample bag, shipped weights, auto": RR 100 / 100 / 100 / 100 / 90, mRR 98.0
 (`make demo`: ``evaluate bags/sample_hdl64 --max-pairs-per-bin 10``, the default method).  One pair
 is 10 points of its bin and 2 of mRR; MARGIN allows two pairs (thread-count rounding can
 flip a pair at a threshold), so a real loss of accuracy fails.
@@ -14,7 +14,7 @@ import pytest
 from integer_ros.cli.main import main
 
 SAMPLE_BAG = Path(__file__).resolve().parents[2] / "bags" / "sample_hdl64"
-README_MRR = 94.0
+README_MRR = 98.0
 MARGIN = 4.0
 
 
