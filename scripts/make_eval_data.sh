@@ -3,8 +3,10 @@
 #   bash scripts/make_eval_data.sh [WHAT...]
 # WHAT (default all): split (KITTI 06-10 drives -> data/bags/simNN, the validation and
 # test split), eval (the validation sets of the auto table -> data/eval/bag_*), real (the
-# shared real wide-FOV scans -> data/bags/balm_all, when ../shared/data holds them). A set
-# whose bag exists is kept.
+# shared real wide-FOV scans -> data/bags/balm_all, when ../shared/data holds them), heldout
+# (a wide-FOV hand-held and a small-robot set of other seeds, scored after every choice ->
+# data/eval/bag_wide_test, data/eval/bag_robot_test; not in the default). A set whose bag
+# exists is kept.
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$ROOT"
@@ -46,9 +48,14 @@ for w in "${WHAT[@]}"; do
         --set trajectory.rate_hz=2
       simset robot --config config/sim_robot.yaml --seed 978 --frames 80 \
         --set trajectory.rate_hz=2 ;;
+    heldout)
+      simset wide_test --config config/sim_wide_handheld.yaml --seed 987 --frames 80 \
+        --set trajectory.rate_hz=2
+      simset robot_test --config config/sim_robot.yaml --seed 988 --frames 80 \
+        --set trajectory.rate_hz=2 ;;
     real)
       if [[ -d "$SHARED/balm_unposed" ]]; then bag "$SHARED/balm_unposed" data/bags/balm_all
       else echo "no $SHARED/balm_unposed: the real wide-FOV bag is skipped"; fi ;;
-    *) echo "unknown set '$w' (split, eval, real)" >&2; exit 2 ;;
+    *) echo "unknown set '$w' (split, eval, real, heldout)" >&2; exit 2 ;;
   esac
 done
