@@ -61,6 +61,21 @@ def residuals(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor) -> torch.Te
     return torch.linalg.vector_norm(src @ T[:3, :3].T + T[:3, 3] - tgt, dim=1)
 
 
+def _expanded_points(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The correspondences' side of ``|R a + t - b|^2`` expanded: ``(N, 15)`` products
+    ``b_i a_j``, ``a``, ``b``, and ``(N,)`` ``|a|^2 + |b|^2``."""
+    feats = torch.cat([(b[:, :, None] * a[:, None, :]).reshape(-1, 9), a, b], dim=1)
+    return feats, (a * a).sum(dim=1) + (b * b).sum(dim=1)
+
+
+def _expanded_poses(R: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The poses' side: ``(B, 15)`` coefficients of :func:`_expanded_points`' columns and
+    ``(B, 1)`` ``|t|^2``; ``sq = base + coef @ feats.T + t_sq``."""
+    coef = torch.cat([-2.0 * R.reshape(-1, 9), 2.0 * (R.transpose(1, 2) @ t[..., None])[..., 0],
+                      -2.0 * t], dim=1)
+    return coef, (t * t).sum(dim=1, keepdim=True)
+
+
 def count_inliers(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor,
                   threshold: float) -> torch.Tensor:
     """Inliers of many hypotheses at once, ``(B,) int64`` residuals below ``threshold``.
@@ -71,14 +86,10 @@ def count_inliers(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor,
     """
     T = T.to(src.dtype)
     R, t = T[:, :3, :3], T[:, :3, 3]  # (B, 3, 3), (B, 3)
-    a, b = src, tgt  # (N, 3)
-    feats = torch.cat([(b[:, :, None] * a[:, None, :]).reshape(-1, 9), a, b], dim=1)  # (N, 15)
-    coef = torch.cat([-2.0 * R.reshape(-1, 9), 2.0 * (R.transpose(1, 2) @ t[..., None])[..., 0],
-                      -2.0 * t], dim=1)  # (B, 15)
-    base = (a * a).sum(dim=1) + (b * b).sum(dim=1)  # (N,)
-    t_sq = (t * t).sum(dim=1, keepdim=True)  # (B, 1)
+    feats, base = _expanded_points(src, tgt)  # (N, 15), (N,)
+    coef, t_sq = _expanded_poses(R, t)  # (B, 15), (B, 1)
     thr_sq = threshold * threshold
-    rows = max(1, _BLOCK_ELEMENTS // max(1, len(a)))
+    rows = max(1, _BLOCK_ELEMENTS // max(1, len(src)))
     counts = []
     for r0 in range(0, len(T), rows):
         sq = torch.addmm(base, coef[r0:r0 + rows], feats.T).add_(t_sq[r0:r0 + rows])  # (b, N)
@@ -140,16 +151,13 @@ def refine_poses(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor, threshol
         return T
     a, b = src.to(torch.float64), tgt.to(torch.float64)  # (N, 3)
     ab = (a[:, :, None] * b[:, None, :]).reshape(-1, 9)  # (N, 9): a_i b_j
-    feats = torch.cat([ab.reshape(-1, 3, 3).transpose(1, 2).reshape(-1, 9), a, b], dim=1)
-    base = (a * a).sum(dim=1) + (b * b).sum(dim=1)  # (N,)
+    feats, base = _expanded_points(a, b)  # (N, 15), (N,)
     thr_sq = threshold * threshold
     previous = torch.full((len(T),), -1, dtype=torch.int64, device=T.device)
     moving = torch.arange(len(T), device=T.device)
     for _ in range(iters):
-        R, t = T[moving, :3, :3], T[moving, :3, 3]  # (M, 3, 3), (M, 3)
-        coef = torch.cat([-2.0 * R.reshape(-1, 9),
-                          2.0 * (R.transpose(1, 2) @ t[..., None])[..., 0], -2.0 * t], dim=1)
-        sq = torch.addmm(base, coef, feats.T).add_((t * t).sum(dim=1, keepdim=True))  # (M, N)
+        coef, t_sq = _expanded_poses(T[moving, :3, :3], T[moving, :3, 3])  # (M, 15), (M, 1)
+        sq = torch.addmm(base, coef, feats.T).add_(t_sq)  # (M, N)
         inl = sq < thr_sq
         count = inl.sum(dim=1)  # (M,)
         go = (count != previous[moving]) & (count >= 3)
