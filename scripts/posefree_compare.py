@@ -18,6 +18,45 @@ import argparse
 from pathlib import Path
 
 
+def posefree_scores(bag: Path, weights: list[str], per_bin: int = 12, threads: int = 2,
+                    sets: list[str] = (), chained: bool = False, log=print) -> dict:
+    """``{weights: score}`` (``score["bins"][bin]["rr"]``, ``score["mrr"]``) of each of
+    ``weights`` (bundled names, checkpoint paths or ``fpfh``) on ``bag``, against FPFH +
+    SC2-PCR + ICP references (``chained``: through the consecutive scans); what it
+    derives and scores goes to ``log``."""
+    from integer_ros.bench.common import voxel_override
+    from integer_ros.model.checkpoint import checkpoint_voxel_size, resolve_checkpoint
+    from integer_ros.ros.tools.adapt_experiment import (
+        _registrator,
+        posefree_references,
+        score_posefree,
+    )
+    from integer_ros.train.adapt.posefree import score_reference
+    from integer_ros.train.adapt.settings import bag_settings
+
+    settings = bag_settings(bag)
+    log(settings.describe())
+    registration = ("data", "sc2pcr", "matching", "registration", "fpfh")
+    overrides = [o for o in settings.overrides() if o.split(".")[0] in registration]
+    overrides.append(f"model.num_threads={threads}")
+    ref, through = posefree_references(bag, per_bin, overrides, "time", chained)
+    if through is not None:
+        log(through.summary())
+        ref = through.reference
+    overrides += list(sets)  # the references stay FPFH + SC2-PCR + ICP of the bag's settings
+    scores = {}
+    for w in weights:
+        if w == "fpfh":
+            fpfh = _registrator(Path(), [*overrides, "registration.method=fpfh"], "fpfh")
+            scores[w] = score_reference(fpfh, ref)  # FPFH whatever --set says of the method
+            log(f"scored fpfh: mRR {scores[w]['mrr']:.1f}")
+            continue
+        # a network is scored on the voxels it was trained at, where its checkpoint says
+        edge = voxel_override(checkpoint_voxel_size(w))
+        scores.update(score_posefree({w: resolve_checkpoint(w)}, ref, overrides + edge, log))
+    return scores
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("bag")
@@ -29,39 +68,9 @@ def main() -> int:
     p.add_argument("--reference", choices=("direct", "chained"), default="direct",
                    help="references registered directly, or through the scans between")
     args = p.parse_args()
-
-    from integer_ros.bench.common import voxel_override
-    from integer_ros.model.checkpoint import checkpoint_voxel_size, resolve_checkpoint
-    from integer_ros.ros.tools.adapt_experiment import (
-        _registrator,
-        posefree_references,
-        score_posefree,
-    )
-    from integer_ros.train.adapt.posefree import score_reference
-    from integer_ros.train.adapt.settings import bag_settings
-
-    bag = Path(args.bag)
-    settings = bag_settings(bag)
-    print(settings.describe())
-    registration = ("data", "sc2pcr", "matching", "registration", "fpfh")
-    overrides = [o for o in settings.overrides() if o.split(".")[0] in registration]
-    overrides.append(f"model.num_threads={args.threads}")
-    ref, chained = posefree_references(bag, args.per_bin, overrides, "time",
-                                       args.reference == "chained")
-    if chained is not None:
-        print(chained.summary())
-        ref = chained.reference
-    overrides += args.set  # the references stay FPFH + SC2-PCR + ICP of the bag's settings
-    scores = {}
-    for w in (w for w in args.weights.split(",") if w):
-        if w == "fpfh":
-            fpfh = _registrator(Path(), [*overrides, "registration.method=fpfh"], "fpfh")
-            scores[w] = score_reference(fpfh, ref)  # FPFH whatever --set says of the method
-            print(f"scored fpfh: mRR {scores[w]['mrr']:.1f}")
-            continue
-        # a network is scored on the voxels it was trained at, where its checkpoint says
-        edge = voxel_override(checkpoint_voxel_size(w))
-        scores.update(score_posefree({w: resolve_checkpoint(w)}, ref, overrides + edge, print))
+    scores = posefree_scores(Path(args.bag), [w for w in args.weights.split(",") if w],
+                             args.per_bin, args.threads, args.set,
+                             args.reference == "chained")
     bins = list(next(iter(scores.values()))["bins"])
     print("| weights | " + " | ".join(bins) + " | mRR |")
     for name, s in scores.items():

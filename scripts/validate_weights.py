@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import subprocess
 import sys
 import tempfile
@@ -26,34 +25,18 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BINS_WIDE = ["--bins", "0.5,1.5,3,5,8"]
-# name -> (bags relative to the data root, evaluate arguments); "real" is pose-free
+# name -> (bags relative to the data root, evaluate arguments, pairs per bin: None, all);
+# "real" is scored pose-free
 SETS = {
-    "val": (["bags/sim06", "bags/sim07"], ["--pair-stride", "5"]),
-    "sim06": (["eval/bag_sim06"], ["--max-pairs-per-bin", "12", "--pair-stride", "3"]),
-    "sim06_turned": (["eval/bag_sim06_turned"],
-                     ["--max-pairs-per-bin", "12", "--pair-stride", "3"]),
-    "os128": (["eval/bag_os128"], ["--max-pairs-per-bin", "12", "--pair-stride", "3"]),
-    "wide": (["eval/bag_wide"], [*BINS_WIDE, "--max-pairs-per-bin", "12", "--pair-stride", "2"]),
-    "robot": (["eval/bag_robot"], [*BINS_WIDE, "--max-pairs-per-bin", "12", "--pair-stride", "2"]),
-    "real": (["bags/balm_all"], []),
+    "val": (["bags/sim06", "bags/sim07"], ["--pair-stride", "5"], None),
+    "sim06": (["eval/bag_sim06"], ["--pair-stride", "3"], 12),
+    "sim06_turned": (["eval/bag_sim06_turned"], ["--pair-stride", "3"], 12),
+    "os128": (["eval/bag_os128"], ["--pair-stride", "3"], 12),
+    "wide": (["eval/bag_wide"], [*BINS_WIDE, "--pair-stride", "2"], 12),
+    "robot": (["eval/bag_robot"], [*BINS_WIDE, "--pair-stride", "2"], 12),
+    "real": (["bags/balm_all"], [], 12),
 }
 MAKES = {"val": "split", "real": "real"}  # make_eval_data.sh WHAT of each set, else eval
-
-
-def _with_cap(args: list[str], cap: int | None) -> list[str]:
-    """``args`` with ``--max-pairs-per-bin`` set to ``cap`` (None: as given)."""
-    if cap is None:
-        return list(args)
-    out, skip = [], False
-    for a in args:
-        if skip:
-            skip = False
-            continue
-        if a == "--max-pairs-per-bin":
-            skip = True
-            continue
-        out.append(a)
-    return [*out, "--max-pairs-per-bin", str(cap)]
 
 
 def _run(cmd: list[str]) -> str:
@@ -80,26 +63,15 @@ def _posed(bags: list[Path], args: list[str], weights: list[str], sets: list[str
     return [([b["rr"] for b in r["bins"]], r["mrr"]) for r in rows]
 
 
-_ROW = re.compile(r"^\| (\S+) \|((?: [0-9.na]+ \|)+)$")
+def _posefree(bag: Path, weights: list[str], sets: list[str],
+              per_bin: int) -> list[tuple[list[float], float]]:
+    """The same from posefree_compare.py's scores against chained references."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from posefree_compare import posefree_scores
 
-
-def _posefree(bag: Path, weights: list[str], sets: list[str], python: str,
-              cap: int | None) -> list[tuple[list[float], float]]:
-    """The same from scripts/posefree_compare.py against chained references."""
-    cmd = [python, str(ROOT / "scripts" / "posefree_compare.py"), str(bag),
-           ",".join(["default", *weights]), "--reference", "chained"]
-    if cap is not None:
-        cmd += ["--per-bin", str(cap)]
-    for kv in sets:
-        cmd += ["--set", kv]
-    text = _run(cmd)
-    rows = {}
-    for line in text.splitlines():
-        m = _ROW.match(line.strip())
-        if m and m.group(1) != "weights":
-            vals = [float(v) for v in m.group(2).strip(" |").split(" | ")]
-            rows[m.group(1)] = (vals[:-1], vals[-1])
-    return [rows[name] for name in ["default", *weights]]
+    scores = posefree_scores(bag, ["default", *weights], per_bin, sets=sets, chained=True,
+                             log=lambda *_: None)
+    return [([b["rr"] for b in s["bins"].values()], s["mrr"]) for s in scores.values()]
 
 
 def main() -> int:
@@ -122,7 +94,8 @@ def main() -> int:
     print("|---|---|" + "---|" * len(weights))
     scored = 0
     for name in names:
-        rel, ev = SETS[name]
+        rel, ev, cap = SETS[name]
+        cap = args.max_pairs_per_bin or cap
         bags = [args.data / r for r in rel]
         missing = [b for b in bags if not b.exists()]
         if missing:
@@ -130,10 +103,10 @@ def main() -> int:
                   f"{MAKES.get(name, 'eval')})", file=sys.stderr)
             continue
         if name == "real":
-            rows = _posefree(bags[0], weights, args.set, python, args.max_pairs_per_bin)
+            rows = _posefree(bags[0], weights, args.set, cap)
         else:
-            rows = _posed(bags, _with_cap(ev, args.max_pairs_per_bin), weights, args.set,
-                          python)
+            per_bin = [] if cap is None else ["--max-pairs-per-bin", str(cap)]
+            rows = _posed(bags, [*ev, *per_bin], weights, args.set, python)
         base = rows[0][1]
         cells = [" / ".join(f"{v:.1f}" for v in rr) + f": {m:.1f}" for rr, m in rows]
         cells[1:] = [f"{c} ({m - base:+.1f})" for c, (_, m) in zip(cells[1:], rows[1:])]
