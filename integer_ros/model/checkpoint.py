@@ -35,7 +35,8 @@ BUNDLED = {"default": "student_kitti.pt",  # the KITTI recipe's student
            "tiny": "student_kitti_tiny.pt",  # distilled too, a quarter of the parameters
            "coarse": "student_kitti_coarse.pt",  # tiny's widths at 0.4 m voxels
            "coarse50": "student_kitti_coarse50.pt",  # at 0.5 m: the register node's
-           "turned50": "student_kitti_turned50.pt"}  # coarse50 taught any heading
+           "turned50": "student_kitti_turned50.pt",  # coarse50 taught any heading
+           "mix": "student_mix.pt"}  # default's widths, fine-tuned on the sensor mix, turned
 
 
 def default_checkpoint_path() -> Path:

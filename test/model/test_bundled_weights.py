@@ -1,5 +1,6 @@
 """The bundled weights: each loads, records the voxel edge its provenance states, and the
-students taught every heading describe a turned scan as they describe it upright."""
+students taught every heading describe a turned scan as they describe it upright (turned50)
+or closer to it than the default does (mix)."""
 
 import json
 
@@ -35,27 +36,33 @@ def _rz(deg: float) -> np.ndarray:
                     np.float32)
 
 
-def _turned_agreement(model, upright: np.ndarray, points: np.ndarray, deg: float) -> float:
+def _turned_agreement(model, upright: np.ndarray, points: np.ndarray, deg: float,
+                      voxel: float = 0.5) -> float:
     """Mean cosine between a network's descriptors of the scan turned by ``deg`` about z
     and ``upright``'s (its descriptors of the upright scan) of the voxel each turned
-    voxel's point lies in (0.5 m voxels)."""
+    voxel's point lies in (``voxel`` m voxels)."""
     from integer_ros.model.sparse.tensor import from_points
     from integer_ros.train.distill import teacher_rows
 
     turned = points @ _rz(deg).T
-    rows = teacher_rows(points, from_points([turned], 0.5).point_index[0], 0.5)
-    described = extract_features(model, turned, 0.5)[1]
+    rows = teacher_rows(points, from_points([turned], voxel).point_index[0], voxel)
+    described = extract_features(model, turned, voxel)[1]
     assert len(rows) == len(described) > 1000
     return float((described * upright[rows]).sum(1).mean())
 
 
-def test_turned50_describes_a_turned_scan_as_upright_and_coarse50_does_not():
+def _scan() -> np.ndarray:
+    """One simulated HDL-32E scan of a procedural street (seed 5)."""
     from integer_ros.sim import iter_scans, load_sim_config
 
     cfg = load_sim_config(None, ["trajectory.source=procedural", "trajectory.frames=1",
                                  "sensor.preset=hdl32", "seed=5"])
     (_, _, points), = list(iter_scans(cfg, [0]))
-    points = np.ascontiguousarray(points[:, :3], dtype=np.float32)
+    return np.ascontiguousarray(points[:, :3], dtype=np.float32)
+
+
+def test_turned50_describes_a_turned_scan_as_upright_and_coarse50_does_not():
+    points = _scan()
     nets = {}  # each network loaded, and the upright scan described, once
     for name in ("turned50", "coarse50"):
         model, _ = model_from_checkpoint(resolve_checkpoint(name), "cpu")
@@ -64,3 +71,18 @@ def test_turned50_describes_a_turned_scan_as_upright_and_coarse50_does_not():
         turned, upright_only = (_turned_agreement(*nets[n], points, deg)
                                 for n in ("turned50", "coarse50"))
         assert turned > 0.95 and upright_only < 0.85, (deg, turned, upright_only)
+
+
+def test_mix_describes_a_turned_scan_closer_to_upright_than_the_default():
+    """The mix student, trained with half its pairs turned, keeps more of a scan's
+    descriptors across a turn than the upright-trained default (0.3 m voxels both; the
+    default's agreement falls to ~0.37 at 90-135 deg, the mix's stays ~0.58)."""
+    points = _scan()
+    agree = {}
+    for name in ("mix", "default"):
+        model, _ = model_from_checkpoint(resolve_checkpoint(name), "cpu")
+        upright = extract_features(model, points, 0.3)[1]
+        agree[name] = [_turned_agreement(model, upright, points, deg, 0.3)
+                       for deg in (90.0, 135.0)]
+    for mix, default in zip(agree["mix"], agree["default"]):
+        assert mix > 0.5 and default < 0.45 and mix - default > 0.15, agree
