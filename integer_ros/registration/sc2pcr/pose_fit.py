@@ -150,8 +150,7 @@ def refine_poses(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor, threshol
     if len(T) == 0:
         return T
     a, b = src.to(torch.float64), tgt.to(torch.float64)  # (N, 3)
-    ab = (a[:, :, None] * b[:, None, :]).reshape(-1, 9)  # (N, 9): a_i b_j
-    feats, base = _expanded_points(a, b)  # (N, 15), (N,)
+    feats, base = _expanded_points(a, b)  # (N, 15), (N,); its first 9 columns b_i a_j
     thr_sq = threshold * threshold
     previous = torch.full((len(T),), -1, dtype=torch.int64, device=T.device)
     moving = torch.arange(len(T), device=T.device)
@@ -168,6 +167,7 @@ def refine_poses(T: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor, threshol
         w = torch.where(inl, 1.0 / (1.0 + sq / thr_sq), 0.0)
         w = w / w.sum(dim=1, keepdim=True)  # (M, N), >= 3 inliers each
         ca, cb = w @ a, w @ b  # (M, 3)
-        H = (w @ ab).reshape(-1, 3, 3) - ca[:, :, None] * cb[:, None, :]  # (M, 3, 3)
+        # sum_n w a_i b_j: the weighted b_i a_j products, transposed
+        H = (w @ feats[:, :9]).reshape(-1, 3, 3).transpose(1, 2) - ca[:, :, None] * cb[:, None, :]
         T[moving] = _rigid_from_covariance(H, ca, cb)
     return T
