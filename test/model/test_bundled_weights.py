@@ -61,16 +61,20 @@ def _scan() -> np.ndarray:
     return np.ascontiguousarray(points[:, :3], dtype=np.float32)
 
 
+def _agreements(name: str, points: np.ndarray, voxel: float,
+                degs=(90.0, 135.0)) -> list[float]:
+    """:func:`_turned_agreement` of bundled network ``name`` at each of ``degs``; the
+    network is loaded, and the upright scan described, once."""
+    model, _ = model_from_checkpoint(resolve_checkpoint(name), "cpu")
+    upright = extract_features(model, points, voxel)[1]
+    return [_turned_agreement(model, upright, points, deg, voxel) for deg in degs]
+
+
 def test_turned50_describes_a_turned_scan_as_upright_and_coarse50_does_not():
     points = _scan()
-    nets = {}  # each network loaded, and the upright scan described, once
-    for name in ("turned50", "coarse50"):
-        model, _ = model_from_checkpoint(resolve_checkpoint(name), "cpu")
-        nets[name] = model, extract_features(model, points, 0.5)[1]
-    for deg in (90.0, 135.0):
-        turned, upright_only = (_turned_agreement(*nets[n], points, deg)
-                                for n in ("turned50", "coarse50"))
-        assert turned > 0.95 and upright_only < 0.85, (deg, turned, upright_only)
+    agree = {name: _agreements(name, points, 0.5) for name in ("turned50", "coarse50")}
+    for turned, upright_only in zip(agree["turned50"], agree["coarse50"]):
+        assert turned > 0.95 and upright_only < 0.85, agree
 
 
 def test_mix_describes_a_turned_scan_closer_to_upright_than_the_default():
@@ -78,11 +82,6 @@ def test_mix_describes_a_turned_scan_closer_to_upright_than_the_default():
     descriptors across a turn than the upright-trained default (0.3 m voxels both; the
     default's agreement falls to ~0.37 at 90-135 deg, the mix's stays ~0.58)."""
     points = _scan()
-    agree = {}
-    for name in ("mix", "default"):
-        model, _ = model_from_checkpoint(resolve_checkpoint(name), "cpu")
-        upright = extract_features(model, points, 0.3)[1]
-        agree[name] = [_turned_agreement(model, upright, points, deg, 0.3)
-                       for deg in (90.0, 135.0)]
+    agree = {name: _agreements(name, points, 0.3) for name in ("mix", "default")}
     for mix, default in zip(agree["mix"], agree["default"]):
         assert mix > 0.5 and default < 0.45 and mix - default > 0.15, agree
