@@ -39,13 +39,12 @@ SETS = {
 MAKES = {"val": "split", "real": "real"}  # make_eval_data.sh WHAT of each set, else eval
 
 
-def _run(cmd: list[str]) -> str:
-    """Its stdout; on failure its output and the command go to stderr, and it raises."""
+def _run(cmd: list[str]) -> None:
+    """Runs ``cmd``; on failure its output and the command go to stderr, and it raises."""
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     if done.returncode != 0:
         sys.stderr.write(done.stdout + done.stderr)
         raise SystemExit(f"failed ({done.returncode}): {' '.join(cmd)}")
-    return done.stdout
 
 
 def _posed(bags: list[Path], args: list[str], weights: list[str], sets: list[str],
@@ -69,9 +68,11 @@ def _posefree(bag: Path, weights: list[str], sets: list[str],
     sys.path.insert(0, str(ROOT / "scripts"))
     from posefree_compare import posefree_scores
 
-    scores = posefree_scores(bag, ["default", *weights], per_bin, sets=sets, chained=True,
-                             log=lambda *_: None)
-    return [([b["rr"] for b in s["bins"].values()], s["mrr"]) for s in scores.values()]
+    names = ["default", *weights]
+    scores = posefree_scores(bag, list(dict.fromkeys(names)), per_bin, sets=sets,
+                             chained=True, log=lambda *_: None)
+    # one row per name given, in order: a name given twice is scored once, shown twice
+    return [([b["rr"] for b in scores[n]["bins"].values()], scores[n]["mrr"]) for n in names]
 
 
 def main() -> int:
