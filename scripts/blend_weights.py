@@ -4,7 +4,8 @@
 
 A and B are checkpoint paths or bundled names (``default``, ``mix``, ...) of the same
 widths, B usually fine-tuned from A; T in [0, 1] is B's share. Every floating-point
-tensor (weights, batch-norm statistics) is blended, the batch-norm step counters are B's;
+tensor (weights, batch-norm statistics) is blended, the batch-norm step counters are B's
+(the EMA step of training, ``integer_ros.train.optim.ema_update``);
 the model config, training config and voxel size are B's, and ``extra.blend`` records
 both sources' checkpoint ids and T. The result is an ordinary checkpoint:
 ``integer-ros evaluate ... --compare learned@OUT.pt`` scores it.
@@ -21,24 +22,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from integer_ros.model.checkpoint import (  # noqa: E402
     CheckpointError,
     checkpoint_id,
-    load_checkpoint,
+    model_from_checkpoint,
     resolve_checkpoint,
-    save_state,
+    save_checkpoint,
 )
+from integer_ros.train.optim import ema_update  # noqa: E402
 
 
-def blend(a: Path, b: Path, t: float) -> dict:
-    """The checkpoint state of ``(1 - t) * a + t * b``."""
-    sa, sb = load_checkpoint(a), load_checkpoint(b)
-    wa, wb = sa["weights"], sb["weights"]
-    if wa.keys() != wb.keys() or any(wa[k].shape != wb[k].shape for k in wa):
+def blend(a: Path, b: Path, t: float, out: Path) -> None:
+    """Write ``(1 - t) * a + t * b`` to ``out``: the teacher's EMA step with A as the
+    teacher and B as the student at momentum ``1 - t``."""
+    net, meta_a = model_from_checkpoint(a)
+    net_b, meta_b = model_from_checkpoint(b)
+    shapes = [{k: v.shape for k, v in n.state_dict().items()} for n in (net, net_b)]
+    if shapes[0] != shapes[1]:
         raise CheckpointError(f"{a} and {b} are not the same network (layers or widths "
                               "differ)")
-    weights = {k: ((1.0 - t) * wa[k] + t * v if v.is_floating_point() else v.clone())
-               for k, v in wb.items()}
-    extra = dict(sb.get("extra") or {})
-    extra["blend"] = {"a": checkpoint_id(a), "b": checkpoint_id(b), "t": float(t)}
-    return {**sb, "weights": weights, "extra": extra, "optimizer": None}
+    ema_update(net, net_b, 1.0 - t)
+    extra = {**meta_b["extra"], "blend": {"a": meta_a["id"], "b": meta_b["id"], "t": t}}
+    save_checkpoint(out, net, meta_b["model_cfg"], meta_b["train_config"], extra,
+                    step=meta_b["step"])
 
 
 def main() -> int:
@@ -54,7 +57,7 @@ def main() -> int:
         a, b = resolve_checkpoint(args.a), resolve_checkpoint(args.b)
         if a is None or b is None:
             p.error("both A and B must name weights (a path or a bundled name)")
-        save_state(args.out, blend(a, b, args.t))
+        blend(a, b, args.t, args.out)
     except CheckpointError as err:
         print(f"blend_weights: {err}", file=sys.stderr)
         return 1

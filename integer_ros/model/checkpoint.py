@@ -129,6 +129,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, model_cfg: ModelConfig,
     Returns:
         The path written.
     """
+    path = Path(path)
     state = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -139,12 +140,6 @@ def save_checkpoint(path: str | Path, model: nn.Module, model_cfg: ModelConfig,
         "extra": _plain(extra or {}, "extra"),
         "optimizer": _plain(optimizer_state, "optimizer_state"),
     }
-    return save_state(path, state)
-
-
-def save_state(path: str | Path, state: Mapping[str, Any]) -> Path:
-    """Write a checkpoint's state (as :func:`load_checkpoint` returns it) atomically."""
-    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
