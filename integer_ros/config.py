@@ -60,8 +60,8 @@ class WeightsConfig:
     # "turned": the narrow student that describes a scan alike at any heading (sensors that
     # turn: hand-held, small robots; it loses far car pairs, docs/RESULTS.md); "turned50":
     # coarse50 taught the same, at coarse50's speed (data.voxel_size 0.5); "mix": the
-    # default's network fine-tuned on a mix of sensors with half the pairs turned
-    # (docs/TRAINING.md);
+    # default's network fine-tuned on a mix of sensors with half the pairs turned;
+    # "allround": the same fine-tune with a quarter of the pairs turned (docs/TRAINING.md);
     # "" or "none": no weights (learned -> FPFH fallback); otherwise a path to a checkpoint
     # written by `integer-ros train` or `integer-ros distill`.
     checkpoint: str = "default"

@@ -1,6 +1,6 @@
 """The bundled weights: each loads, records the voxel edge its provenance states, and the
 students taught every heading describe a turned scan as they describe it upright (turned50)
-or closer to it than the default does (mix)."""
+or closer to it than the default does (mix, allround)."""
 
 import json
 
@@ -77,11 +77,13 @@ def test_turned50_describes_a_turned_scan_as_upright_and_coarse50_does_not():
         assert turned > 0.95 and upright_only < 0.85, agree
 
 
-def test_mix_describes_a_turned_scan_closer_to_upright_than_the_default():
+def test_mix_and_allround_describe_a_turned_scan_closer_to_upright_than_the_default():
     """The mix student, trained with half its pairs turned, keeps more of a scan's
-    descriptors across a turn than the upright-trained default (0.3 m voxels both; the
-    default's agreement falls to ~0.37 at 90-135 deg, the mix's stays ~0.58)."""
+    descriptors across a turn than the upright-trained default, and allround (a quarter of
+    its pairs turned) sits between the two (0.3 m voxels all; at 90-135 deg the default's
+    agreement falls to ~0.37, allround's to ~0.49, the mix's to ~0.58)."""
     points = _scan()
-    agree = {name: _agreements(name, points, 0.3) for name in ("mix", "default")}
-    for mix, default in zip(agree["mix"], agree["default"]):
+    agree = {name: _agreements(name, points, 0.3) for name in ("mix", "allround", "default")}
+    for mix, allround, default in zip(agree["mix"], agree["allround"], agree["default"]):
         assert mix > 0.5 and default < 0.45 and mix - default > 0.15, agree
+        assert default + 0.08 < allround < mix - 0.04, agree

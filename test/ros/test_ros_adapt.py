@@ -356,7 +356,7 @@ SCRIPT = ros2_run("adapt")
      "schedule, seed, teacher_student"),
     (SCRIPT, ["-p", "model.checkpoint:=/nonexistent/w.pt"],
      "adapt: error: checkpoint '/nonexistent/w.pt' does not exist (model.checkpoint); use "
-     "'default', 'narrow', 'turned', 'tiny', 'coarse', 'coarse50', 'turned50', 'mix', 'none' or the path of a trained checkpoint"),
+     "'default', 'narrow', 'turned', 'tiny', 'coarse', 'coarse50', 'turned50', 'mix', 'allround', 'none' or the path of a trained checkpoint"),
 ])
 def test_bad_parameters_exit_2_with_one_line(cmd, args, line, ros_env, tmp_path):
     proc = subprocess.run(cmd + ["--ros-args", "--params-file", str(ROOT / "config" / "adapt.yaml"),
