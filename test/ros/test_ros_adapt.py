@@ -13,6 +13,7 @@ import yaml
 from ros_helpers import FAST, call_service, merge, read_clouds, reliable, ros2_run, wait_until
 
 from integer_ros.errors import IntegerRosError
+from integer_ros.model.checkpoint import BUNDLED
 from integer_ros.ros.msgs import cloud_to_msg
 from integer_ros.ros.tools.harness import NodeProcess, Recorder
 from integer_ros.train.adapt import CheckpointRotation
@@ -356,7 +357,7 @@ SCRIPT = ros2_run("adapt")
      "schedule, seed, teacher_student"),
     (SCRIPT, ["-p", "model.checkpoint:=/nonexistent/w.pt"],
      "adapt: error: checkpoint '/nonexistent/w.pt' does not exist (model.checkpoint); use "
-     "'default', 'narrow', 'turned', 'tiny', 'coarse', 'coarse50', 'turned50', 'mix', 'allround', 'none' or the path of a trained checkpoint"),
+     + ", ".join(map(repr, BUNDLED)) + ", 'none' or the path of a trained checkpoint"),
 ])
 def test_bad_parameters_exit_2_with_one_line(cmd, args, line, ros_env, tmp_path):
     proc = subprocess.run(cmd + ["--ros-args", "--params-file", str(ROOT / "config" / "adapt.yaml"),
