@@ -62,6 +62,7 @@ class WeightsConfig:
     # coarse50 taught the same, at coarse50's speed (data.voxel_size 0.5); "mix": the
     # default's network fine-tuned on a mix of sensors with half the pairs turned;
     # "allround": the same fine-tune with a quarter of the pairs turned (docs/TRAINING.md);
+    # "allround50": allround distilled onto coarse50's widths and 0.5 m voxels;
     # "" or "none": no weights (learned -> FPFH fallback); otherwise a path to a checkpoint
     # written by `integer-ros train` or `integer-ros distill`.
     checkpoint: str = "default"

@@ -1,6 +1,6 @@
 """Registration method ``auto`` against ``learned`` and FPFH on the pairs of one bag.
 
-    python scripts/auto_report.py BAG [BINS] [MAX_PAIRS_PER_BIN] [PAIR_STRIDE] [--set KEY=VALUE ...]
+    python scripts/auto_report.py BAG [BINS] [MAX_PAIRS_PER_BIN] [PAIR_STRIDE] [--cli] [--set KEY=VALUE ...]
     python scripts/auto_report.py BAG --stream [--set KEY=VALUE ...]
 
 Each pair runs ``learned`` and ``auto`` back to back, every scan described afresh, so
@@ -8,8 +8,9 @@ their times share the machine's load; the ratio of median times is the cost of `
 FPFH + SC2-PCR also runs on every pair (untimed), which gives the sweep: RR of ``auto``
 and the share of pairs that run FPFH for other ``auto_min_overlap`` /
 ``auto_min_inliers`` values, from the same numbers (the choice is a pure function of
-them; registration/auto.py).  The config is the register node's; ``--set`` overrides
-its keys as on the command line (``--set fpfh.voxel_size=0.5``).
+them; registration/auto.py).  The config is the register node's, or with ``--cli`` the
+command line's (the shipped weights at 0.3 m, 5000 samples, 64 runner-up poses);
+``--set`` overrides its keys as on the command line (``--set fpfh.voxel_size=0.5``).
 
 ``--stream`` times the bag as the register node sees it instead: every scan in bag order
 described once on arrival and registered to the one before (its description kept), by
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from integer_ros.cli.common import registrator_config
 from integer_ros.config import RegisterNodeConfig, load_config
 from integer_ros.evaluation.metrics import make_pairs, parse_edges, score_pair
 from integer_ros.evaluation.replay import load_sequence
@@ -89,6 +91,8 @@ def main() -> None:
     p.add_argument("per_bin", nargs="?", type=int, default=6, metavar="MAX_PAIRS_PER_BIN")
     p.add_argument("stride", nargs="?", type=int, default=3, metavar="PAIR_STRIDE")
     p.add_argument("--stream", action="store_true", help="consecutive pairs, as the node")
+    p.add_argument("--cli", action="store_true",
+                   help="the command line's config instead of the register node's")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args()
     if args.stream:
@@ -96,7 +100,9 @@ def main() -> None:
     edges = parse_edges(args.bins)
     clouds, T, _ = load_sequence(args.bag, "/points", "/gt/pose")
     pairs = make_pairs(T, edges, args.stride, args.per_bin)
-    cfg = load_config(RegisterNodeConfig, None, ["registration.method=auto", *args.set])
+    sets = ["registration.method=auto", *args.set]
+    cfg = (registrator_config(None, sets) if args.cli
+           else load_config(RegisterNodeConfig, None, sets))
     auto = Registrator(cfg)
     learned = Registrator(dataclasses.replace(
         cfg, registration=dataclasses.replace(cfg.registration, method="learned")))

@@ -14,7 +14,8 @@
 # STI_SECONDS / TS_SECONDS (stage caps, default 150 / 270: with the simulation, ~9 min),
 # DATA (simulated sequences and the frame cache, ~2 GB: put it outside OUT to keep OUT to
 # the weights and logs), THREADS, PYTHON, EXTRA (more `--set key=value` arguments for
-# integer-ros train).
+# integer-ros train), SIM_ONLY=1 (simulate the mix into $DATA and stop, e.g. for
+# config/distill_allround50.yaml).
 set -euo pipefail
 
 OUT=${1:?usage: bash scripts/train_gpu.sh OUT}
@@ -42,7 +43,7 @@ if [[ -n "$missing" ]]; then
   echo "train_gpu: $PYTHON lacks: $missing (pip install -r $ROOT/requirements.txt)" >&2
   exit 2
 fi
-if [[ "$DEVICE" == cuda* ]]; then
+if [[ "$DEVICE" == cuda* && "${SIM_ONLY:-0}" != 1 ]]; then
   if ! "$PYTHON" -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)"; then
     echo "train_gpu: no CUDA device visible to torch ($("$PYTHON" -c 'import torch; print(torch.__version__)')):" \
          "this script trains on one CUDA GPU; DEVICE=cpu runs it on the CPU" >&2
@@ -93,6 +94,7 @@ for k in "${!pids[@]}"; do
   fi
 done
 echo "train_gpu: simulated ${#names[@]} sequences (${names[*]})" | tee -a "$LOG"
+[[ "${SIM_ONLY:-0}" == 1 ]] && exit 0
 
 sets=(--set "frames.cache_dir=$DATA/cache" --set "model.num_threads=$THREADS"
       --set "sti.max_seconds=$STI_SECONDS" --set "teacher_student.max_seconds=$TS_SECONDS")

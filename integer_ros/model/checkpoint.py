@@ -37,7 +37,8 @@ BUNDLED = {"default": "student_kitti.pt",  # the KITTI recipe's student
            "coarse50": "student_kitti_coarse50.pt",  # at 0.5 m: the register node's
            "turned50": "student_kitti_turned50.pt",  # coarse50 taught any heading
            "mix": "student_mix.pt",  # default's widths, fine-tuned on the sensor mix, turned
-           "allround": "student_allround.pt"}  # the same with a quarter of the pairs turned
+           "allround": "student_allround.pt",  # the same with a quarter of the pairs turned
+           "allround50": "student_allround50.pt"}  # it, distilled onto coarse50's widths
 
 
 def default_checkpoint_path() -> Path:

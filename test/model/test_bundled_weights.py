@@ -87,3 +87,13 @@ def test_mix_and_allround_describe_a_turned_scan_closer_to_upright_than_the_defa
     for mix, allround, default in zip(agree["mix"], agree["allround"], agree["default"]):
         assert mix > 0.5 and default < 0.45 and mix - default > 0.15, agree
         assert default + 0.08 < allround < mix - 0.04, agree
+
+
+def test_allround50_describes_a_turned_scan_closer_to_upright_than_coarse50():
+    """allround50 (coarse50's widths, distilled from allround on 0.5 m voxels) keeps more
+    of a scan's descriptors across a turn than coarse50, distilled from the default
+    (at 90-135 deg: ~0.85 against ~0.76)."""
+    points = _scan()
+    agree = {name: _agreements(name, points, 0.5) for name in ("allround50", "coarse50")}
+    for allround50, coarse50 in zip(agree["allround50"], agree["coarse50"]):
+        assert allround50 > 0.8 and allround50 - coarse50 > 0.05, agree

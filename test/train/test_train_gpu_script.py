@@ -53,3 +53,19 @@ def test_cpu_smoke_run_leaves_a_loadable_student(tmp_path):
     # a second run resumes: nothing is simulated or trained again
     again = _run(out, 600, **env)
     assert again.returncode == 0, again.stderr[-3000:]
+
+
+def test_sim_only_simulates_the_mix_and_trains_nothing(tmp_path):
+    """SIM_ONLY=1 needs no CUDA: it leaves the sequences of the mix (the sources of
+    config/distill_allround50.yaml) and no weights."""
+    out, data = tmp_path / "out", tmp_path / "mix"
+    proc = _run(out, 900, SIM_ONLY="1", FRAMES="2", DATA=str(data), THREADS="1")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    sequences = {p.name for p in data.iterdir() if (p / "times.txt").is_file()}
+    assert {"hdl64_a", "hdl64_b", "os128", "hdl32", "wide_a", "wide_b", "robot"} <= sequences
+    assert len((data / "robot" / "times.txt").read_text().split()) == 2
+    assert not (out / "student.pt").exists() and not (out / "last.pt").exists()
+    import yaml
+    recipe = yaml.safe_load((ROOT / "config" / "distill_allround50.yaml").read_text())
+    named = {Path(s).name for s in recipe["frames"]["sources"] if s.startswith("data/mix/")}
+    assert sequences <= named  # the recipe reads every sequence the script makes
