@@ -1,7 +1,7 @@
 """Registration method ``auto`` against ``learned`` and FPFH on the pairs of one bag.
 
     python scripts/auto_report.py BAG [BINS] [MAX_PAIRS_PER_BIN] [PAIR_STRIDE] [--cli] [--set KEY=VALUE ...]
-    python scripts/auto_report.py BAG --stream [--set KEY=VALUE ...]
+    python scripts/auto_report.py BAG --stream [--cli] [--set KEY=VALUE ...]
 
 Each pair runs ``learned`` and ``auto`` back to back, every scan described afresh, so
 their times share the machine's load; the ratio of median times is the cost of ``auto``.
@@ -36,7 +36,13 @@ SWEEP = [(0.4, 100), (0.5, 100), (0.55, 100), (0.5, 30), (0.3, 5), (0.4, 5), (0.
          (0.55, 5), (0.6, 5), (0.65, 5)]  # (auto_min_overlap, auto_min_inliers); the node's: 0.5, 5
 
 
-def stream(bag: Path, sets: list[str]) -> None:
+def config(sets: list[str], cli: bool):
+    """``auto``'s config: the register node's, or the command line's with ``cli``."""
+    sets = ["registration.method=auto", *sets]
+    return registrator_config(None, sets) if cli else load_config(RegisterNodeConfig, None, sets)
+
+
+def stream(bag: Path, sets: list[str], cli: bool = False) -> None:
     """Consecutive pairs, each scan described once, learned and auto in turn."""
     from integer_ros.errors import BagError
     from integer_ros.evaluation.metrics import MAX_RRE_DEG, MAX_RTE_M
@@ -50,7 +56,7 @@ def stream(bag: Path, sets: list[str]) -> None:
         stamps, poses = [], []
     by_stamp = {int(s): T for s, T in zip(stamps, poses)}
     T = [by_stamp.get(int(c.stamp_ns)) for c in clouds]
-    cfg = load_config(RegisterNodeConfig, None, ["registration.method=auto", *sets])
+    cfg = config(sets, cli)
     regs = {m: Registrator(dataclasses.replace(
         cfg, registration=dataclasses.replace(cfg.registration, method=m)))
         for m in ("learned", "auto")}
@@ -96,13 +102,11 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args()
     if args.stream:
-        return stream(args.bag, args.set)
+        return stream(args.bag, args.set, args.cli)
     edges = parse_edges(args.bins)
     clouds, T, _ = load_sequence(args.bag, "/points", "/gt/pose")
     pairs = make_pairs(T, edges, args.stride, args.per_bin)
-    sets = ["registration.method=auto", *args.set]
-    cfg = (registrator_config(None, sets) if args.cli
-           else load_config(RegisterNodeConfig, None, sets))
+    cfg = config(args.set, args.cli)
     auto = Registrator(cfg)
     learned = Registrator(dataclasses.replace(
         cfg, registration=dataclasses.replace(cfg.registration, method="learned")))
