@@ -28,7 +28,7 @@ import numpy as np
 from integer_ros.cli.common import registrator_config
 from integer_ros.config import RegisterNodeConfig, load_config
 from integer_ros.evaluation.metrics import make_pairs, parse_edges, score_pair
-from integer_ros.evaluation.replay import load_sequence
+from integer_ros.evaluation.replay import load_sequence, method_config
 from integer_ros.registration.auto import CHOICES, is_weak, keeps_fpfh
 from integer_ros.registration.registrator import Registrator
 
@@ -57,9 +57,7 @@ def stream(bag: Path, sets: list[str], cli: bool = False) -> None:
     by_stamp = {int(s): T for s, T in zip(stamps, poses)}
     T = [by_stamp.get(int(c.stamp_ns)) for c in clouds]
     cfg = config(sets, cli)
-    regs = {m: Registrator(dataclasses.replace(
-        cfg, registration=dataclasses.replace(cfg.registration, method=m)))
-        for m in ("learned", "auto")}
+    regs = {m: Registrator(method_config(cfg, m, None, False)) for m in ("learned", "auto")}
     for reg in regs.values():
         reg.warm_up()
     prev = dict.fromkeys(regs)
@@ -108,8 +106,7 @@ def main() -> None:
     pairs = make_pairs(T, edges, args.stride, args.per_bin)
     cfg = config(args.set, args.cli)
     auto = Registrator(cfg)
-    learned = Registrator(dataclasses.replace(
-        cfg, registration=dataclasses.replace(cfg.registration, method="learned")))
+    learned = Registrator(method_config(cfg, "learned", None, False))
     rows = []
     for k, p in enumerate(pairs):
         src, tgt = clouds[p.source].points, clouds[p.target].points

@@ -29,6 +29,7 @@ FRAMES=${FRAMES:-120}
 STI_SECONDS=${STI_SECONDS:-150}
 TS_SECONDS=${TS_SECONDS:-270}
 DATA=${DATA:-$OUT/data}
+SIM_ONLY=${SIM_ONLY:-0}
 KITTI_POSES=${KITTI_POSES:-$ROOT/../shared/data/kitti_gt_poses}
 export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 export INTEGER_ROS_KITTI_POSES="$KITTI_POSES"
@@ -43,7 +44,7 @@ if [[ -n "$missing" ]]; then
   echo "train_gpu: $PYTHON lacks: $missing (pip install -r $ROOT/requirements.txt)" >&2
   exit 2
 fi
-if [[ "$DEVICE" == cuda* && "${SIM_ONLY:-0}" != 1 ]]; then
+if [[ "$DEVICE" == cuda* && "$SIM_ONLY" != 1 ]]; then
   if ! "$PYTHON" -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)"; then
     echo "train_gpu: no CUDA device visible to torch ($("$PYTHON" -c 'import torch; print(torch.__version__)')):" \
          "this script trains on one CUDA GPU; DEVICE=cpu runs it on the CPU" >&2
@@ -94,7 +95,7 @@ for k in "${!pids[@]}"; do
   fi
 done
 echo "train_gpu: simulated ${#names[@]} sequences (${names[*]})" | tee -a "$LOG"
-[[ "${SIM_ONLY:-0}" == 1 ]] && exit 0
+[[ "$SIM_ONLY" == 1 ]] && exit 0
 
 sets=(--set "frames.cache_dir=$DATA/cache" --set "model.num_threads=$THREADS"
       --set "sti.max_seconds=$STI_SECONDS" --set "teacher_student.max_seconds=$TS_SECONDS")

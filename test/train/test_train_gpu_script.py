@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "train_gpu.sh"
@@ -65,7 +66,6 @@ def test_sim_only_simulates_the_mix_and_trains_nothing(tmp_path):
     assert {"hdl64_a", "hdl64_b", "os128", "hdl32", "wide_a", "wide_b", "robot"} <= sequences
     assert len((data / "robot" / "times.txt").read_text().split()) == 2
     assert not (out / "student.pt").exists() and not (out / "last.pt").exists()
-    import yaml
     recipe = yaml.safe_load((ROOT / "config" / "distill_allround50.yaml").read_text())
     named = {Path(s).name for s in recipe["frames"]["sources"] if s.startswith("data/mix/")}
     assert sequences <= named  # the recipe reads every sequence the script makes
